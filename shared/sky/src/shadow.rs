@@ -1,0 +1,1 @@
+//! Precision shadows (model.md section 4).

@@ -1,0 +1,773 @@
+//! Sync traces: a day of link precision, windowed by holdover and combined per mode
+//! (model.md section 4).
+//!
+//! [`DayAnalysis::compute`] evaluates t_bin for every station-to-satellite link and every
+//! inter-orbit conjugate link at every step of the time grid, once. Traces for any holdover and
+//! any mode are then derived from those rows by sliding minima and per-second graph searches.
+//! Rows are `f32` seconds: 7 significant digits are far more than a precision figure needs.
+
+use rayon::prelude::*;
+
+use crate::constellation::{Constellation, SatId, Station};
+use crate::geometry;
+use crate::link::LinkModel;
+use crate::scenario::Scenario;
+use crate::window::{sliding_min, Holdover, Scratch};
+
+/// The threshold of an "event", s: a second with pair t_bin below 1 ns (model.md section 5).
+pub const EVENT_THRESHOLD_S: f64 = 1e-9;
+
+/// How satellites share clocks (model.md section 4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Mode {
+    /// Satellites do not sync with each other: both stations use the same satellite.
+    Disconnected,
+    /// The satellites of one orbit share one clock (same-orbit links are exact, v_rad = 0).
+    IntraOrbit,
+    /// All orbits share one clock (the paper's Table 2 "connected" column).
+    MasterClock,
+    /// The master clock as a time-varying graph of computed inter-orbit links.
+    Computed,
+}
+
+impl Mode {
+    /// Every mode, in the order reports list them.
+    pub const ALL: [Mode; 4] = [
+        Mode::Disconnected,
+        Mode::IntraOrbit,
+        Mode::MasterClock,
+        Mode::Computed,
+    ];
+
+    /// The name used on the command line and in JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Disconnected => "disconnected",
+            Mode::IntraOrbit => "intra-orbit",
+            Mode::MasterClock => "master-clock",
+            Mode::Computed => "computed",
+        }
+    }
+
+    /// Parses a mode name.
+    pub fn parse(text: &str) -> Option<Mode> {
+        Mode::ALL.into_iter().find(|m| m.name() == text)
+    }
+}
+
+/// Receives progress, in work units, from long computations. Implemented by `()` (no progress).
+pub trait Progress: Sync {
+    /// `units` more units are done.
+    fn add(&self, units: u64);
+}
+
+impl Progress for () {
+    fn add(&self, _units: u64) {}
+}
+
+/// An inter-orbit conjugate link: satellites (m, k) and (m', k) of neighbouring orbits.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InterOrbitLink {
+    /// Party A (smaller orbit index).
+    pub a: SatId,
+    /// Party B.
+    pub b: SatId,
+    /// Whether this is the counter-rotating seam pair (N_orb - 1, 0).
+    pub seam: bool,
+}
+
+/// One day (or the scenario's grid) of raw link precision.
+#[derive(Debug, Clone)]
+pub struct DayAnalysis {
+    /// The scenario.
+    pub scenario: Scenario,
+    /// Its constellation.
+    pub constellation: Constellation,
+    /// The stations analysed, in the order their rows are stored.
+    pub stations: Vec<Station>,
+    /// Number of grid steps.
+    pub steps: usize,
+    /// Grid step, s.
+    pub step_s: f64,
+    /// Raw t_bin, s, `[station][satellite][step]`.
+    ground: Vec<f32>,
+    /// Inter-orbit conjugate links.
+    pub inter_orbit: Vec<InterOrbitLink>,
+    /// Raw t_bin of each inter-orbit link, `[link][step]`.
+    isl: Vec<f32>,
+    /// For each orbit, whether its neighbouring satellites see each other, making the orbit one
+    /// clock. Circular orbits make this time-independent.
+    pub orbit_connected: Vec<bool>,
+}
+
+impl DayAnalysis {
+    /// Work units [`DayAnalysis::compute`] reports to its progress: one per link row.
+    pub fn work_units(scenario: &Scenario, stations: usize) -> u64 {
+        let c = &scenario.constellation;
+        let isl_orbits = if c.seam_links && c.orbits > 2 {
+            c.orbits
+        } else {
+            c.orbits.saturating_sub(1)
+        };
+        (stations * c.sats_per_orbit * c.orbits + isl_orbits * c.sats_per_orbit) as u64
+    }
+
+    /// Evaluates every link of `stations` and the inter-orbit links on the scenario's grid.
+    pub fn compute(scenario: &Scenario, stations: Vec<Station>, progress: &dyn Progress) -> Self {
+        let c = Constellation::new(scenario);
+        let grid = &scenario.time;
+        let steps = grid.steps();
+        let nsat = c.len();
+        // sin/cos of w_s t and of Omega t on the grid; per-satellite and per-station angles are
+        // then added by the angle-sum identities, with no trigonometry in the inner loop.
+        let omega = scenario.earth.rotation_rate_rad_per_s();
+        let sat_rot: Vec<(f64, f64)> = (0..steps)
+            .map(|i| (c.rate_rad_per_s * grid.time_s(i)).sin_cos())
+            .collect();
+        let earth_rot: Vec<(f64, f64)> = (0..steps)
+            .map(|i| (omega * grid.time_s(i)).sin_cos())
+            .collect();
+
+        let mut ground = vec![0f32; stations.len() * nsat * steps];
+        ground
+            .par_chunks_mut(steps.max(1))
+            .enumerate()
+            .for_each(|(row, out)| {
+                let (st, sat) = (&stations[row / nsat], c.id(row % nsat));
+                let model = LinkModel::ground(scenario, c.telescope_m(sat));
+                let (sp0, cp0) = c.phase0_rad(sat).sin_cos();
+                let (sl0, cl0) = st.lon_rad.sin_cos();
+                for (i, o) in out.iter_mut().enumerate() {
+                    let (sw, cw) = sat_rot[i];
+                    let (se, ce) = earth_rot[i];
+                    let b = c.state_at_angle(sat.orbit, sp0 * cw + cp0 * sw, cp0 * cw - sp0 * sw);
+                    let a = st.state_at_angle(sl0 * ce + cl0 * se, cl0 * ce - sl0 * se);
+                    *o = model.t_bin_s(&a, &b) as f32;
+                }
+                progress.add(1);
+            });
+
+        let inter_orbit = inter_orbit_links(scenario, &c);
+        let mut isl = vec![0f32; inter_orbit.len() * steps];
+        isl.par_chunks_mut(steps.max(1))
+            .zip(inter_orbit.par_iter())
+            .for_each(|(out, l)| {
+                let model = LinkModel::sat(scenario, c.telescope_m(l.a), c.telescope_m(l.b));
+                let (sa, ca) = c.phase0_rad(l.a).sin_cos();
+                let (sb, cb) = c.phase0_rad(l.b).sin_cos();
+                for (i, o) in out.iter_mut().enumerate() {
+                    let (sw, cw) = sat_rot[i];
+                    let a = c.state_at_angle(l.a.orbit, sa * cw + ca * sw, ca * cw - sa * sw);
+                    let b = c.state_at_angle(l.b.orbit, sb * cw + cb * sw, cb * cw - sb * sw);
+                    *o = model.t_bin_s(&a, &b) as f32;
+                }
+                progress.add(1);
+            });
+
+        let clearance = scenario.earth.radius_m + scenario.link.sat_link_clearance_m;
+        let orbit_connected = (0..c.orbits)
+            .map(|m| {
+                let n = c.sats_per_orbit;
+                n == 1
+                    || (1..=n).all(|k| {
+                        let a = c.state(SatId { orbit: m, index: k }, 0.0).pos_eci_m;
+                        let b = c.state(SatId { orbit: m, index: k % n + 1 }, 0.0).pos_eci_m;
+                        geometry::sat_visible(&a, &b, clearance)
+                    })
+            })
+            .collect();
+
+        DayAnalysis {
+            scenario: scenario.clone(),
+            constellation: c,
+            stations,
+            steps,
+            step_s: grid.step_s,
+            ground,
+            inter_orbit,
+            isl,
+            orbit_connected,
+        }
+    }
+
+    /// The raw t_bin row of a station (by index) and a satellite, s.
+    pub fn ground_row(&self, station: usize, sat: SatId) -> &[f32] {
+        let row = station * self.constellation.len() + self.constellation.flat(sat);
+        &self.ground[row * self.steps..(row + 1) * self.steps]
+    }
+
+    /// The raw t_bin row of inter-orbit link `i`, s.
+    pub fn isl_row(&self, i: usize) -> &[f32] {
+        &self.isl[i * self.steps..(i + 1) * self.steps]
+    }
+
+    /// Index of a station by name (exact catalogue spelling).
+    pub fn station_index(&self, name: &str) -> Option<usize> {
+        self.stations.iter().position(|s| s.name == name)
+    }
+
+    /// The clock groups of a mode: for each satellite, the index of the clock it shares.
+    fn groups(&self, mode: Mode) -> (usize, Vec<usize>) {
+        let c = &self.constellation;
+        match mode {
+            Mode::Disconnected => (c.len(), (0..c.len()).collect()),
+            Mode::MasterClock => (1, vec![0; c.len()]),
+            Mode::IntraOrbit | Mode::Computed => {
+                let mut next = 0;
+                let mut out = vec![0; c.len()];
+                for m in 0..c.orbits {
+                    for k in 1..=c.sats_per_orbit {
+                        out[c.flat(SatId { orbit: m, index: k })] = next;
+                        if !self.orbit_connected[m] {
+                            next += 1;
+                        }
+                    }
+                    if self.orbit_connected[m] {
+                        next += 1;
+                    }
+                }
+                (next, out)
+            }
+        }
+    }
+
+    /// Windowed best t_bin of a station over each clock group: `best_X(g, t)` of model.md
+    /// section 4, `[group][step]`. The minimum over satellites commutes with the window minimum,
+    /// so each group row is reduced first and windowed once.
+    fn station_group_rows(
+        &self,
+        station: usize,
+        ngroups: usize,
+        group_of: &[usize],
+        back: usize,
+        fwd: usize,
+    ) -> Vec<f32> {
+        let n = self.steps;
+        let mut raw = vec![f32::INFINITY; ngroups * n];
+        for (flat, &g) in group_of.iter().enumerate() {
+            let row = self.ground_row(station, self.constellation.id(flat));
+            for (o, v) in raw[g * n..(g + 1) * n].iter_mut().zip(row) {
+                *o = o.min(*v);
+            }
+        }
+        let mut out = vec![0f32; ngroups * n];
+        let mut scratch = Scratch::default();
+        for g in 0..ngroups {
+            sliding_min(
+                &raw[g * n..(g + 1) * n],
+                back,
+                fwd,
+                &mut out[g * n..(g + 1) * n],
+                &mut scratch,
+            );
+        }
+        out
+    }
+
+    /// Pair t_bin traces, s, one row of `steps` per requested station pair (indices into
+    /// [`DayAnalysis::stations`]). Infinite where the pair has no usable path; all infinite
+    /// when the window is empty.
+    pub fn pair_traces(
+        &self,
+        holdover: Holdover,
+        mode: Mode,
+        pairs: &[(usize, usize)],
+        progress: &dyn Progress,
+    ) -> Vec<Vec<f32>> {
+        let n = self.steps;
+        let Some((back, fwd)) = holdover.offsets(self.step_s) else {
+            progress.add(pairs.len() as u64);
+            return vec![vec![f32::INFINITY; n]; pairs.len()];
+        };
+        let mut used: Vec<usize> = pairs.iter().flat_map(|&(a, b)| [a, b]).collect();
+        used.sort_unstable();
+        used.dedup();
+        let (ngroups, group_of) = self.groups(mode);
+        let rows: Vec<Vec<f32>> = if mode == Mode::Disconnected {
+            Vec::new()
+        } else {
+            used.par_iter()
+                .map(|&s| self.station_group_rows(s, ngroups, &group_of, back, fwd))
+                .collect()
+        };
+        let slot = |s: usize| used.binary_search(&s).unwrap_or(0);
+        let out = match mode {
+            Mode::Disconnected => self.disconnected(pairs, back, fwd),
+            Mode::IntraOrbit | Mode::MasterClock => pairs
+                .par_iter()
+                .map(|&(a, b)| {
+                    let (ra, rb) = (&rows[slot(a)], &rows[slot(b)]);
+                    let mut acc = vec![f32::INFINITY; n];
+                    for g in 0..ngroups {
+                        let (x, y) = (&ra[g * n..(g + 1) * n], &rb[g * n..(g + 1) * n]);
+                        for ((o, u), v) in acc.iter_mut().zip(x).zip(y) {
+                            *o = o.min(u.max(*v));
+                        }
+                    }
+                    acc
+                })
+                .collect(),
+            Mode::Computed => {
+                let edges = self.group_edges(&group_of, back, fwd);
+                let pairs_slots: Vec<(usize, usize)> =
+                    pairs.iter().map(|&(a, b)| (slot(a), slot(b))).collect();
+                bottleneck_traces(n, ngroups, &rows, &edges, &pairs_slots)
+            }
+        };
+        progress.add(pairs.len() as u64);
+        out
+    }
+
+    /// Disconnected mode: `min over s of max(best_GS1({s}, t), best_GS2({s}, t))`, one
+    /// satellite at a time so that only one satellite's windowed rows are held.
+    fn disconnected(&self, pairs: &[(usize, usize)], back: usize, fwd: usize) -> Vec<Vec<f32>> {
+        let n = self.steps;
+        let c = &self.constellation;
+        let mut used: Vec<usize> = pairs.iter().flat_map(|&(a, b)| [a, b]).collect();
+        used.sort_unstable();
+        used.dedup();
+        let slot = |s: usize| used.binary_search(&s).unwrap_or(0);
+        let fresh = || vec![vec![f32::INFINITY; n]; pairs.len()];
+        (0..c.len())
+            .into_par_iter()
+            .fold(
+                || (fresh(), Scratch::default(), vec![0f32; used.len() * n]),
+                |(mut acc, mut scratch, mut win), flat| {
+                    let sat = c.id(flat);
+                    for (i, &s) in used.iter().enumerate() {
+                        let row = self.ground_row(s, sat);
+                        sliding_min(row, back, fwd, &mut win[i * n..(i + 1) * n], &mut scratch);
+                    }
+                    for (o, &(a, b)) in acc.iter_mut().zip(pairs) {
+                        let (ia, ib) = (slot(a), slot(b));
+                        let (x, y) = (&win[ia * n..(ia + 1) * n], &win[ib * n..(ib + 1) * n]);
+                        for ((o, u), v) in o.iter_mut().zip(x).zip(y) {
+                            *o = o.min(u.max(*v));
+                        }
+                    }
+                    (acc, scratch, win)
+                },
+            )
+            .map(|(acc, _, _)| acc)
+            .reduce(fresh, |mut x, y| {
+                for (a, b) in x.iter_mut().zip(y) {
+                    for (u, v) in a.iter_mut().zip(b) {
+                        *u = u.min(v);
+                    }
+                }
+                x
+            })
+    }
+
+    /// Windowed edges between clock groups from the inter-orbit links: for each pair of groups
+    /// the minimum over the links joining them (holdover bridges each link's gaps).
+    fn group_edges(&self, group_of: &[usize], back: usize, fwd: usize) -> Vec<GroupEdge> {
+        let n = self.steps;
+        let c = &self.constellation;
+        let mut edges: Vec<GroupEdge> = Vec::new();
+        for (i, l) in self.inter_orbit.iter().enumerate() {
+            let (ga, gb) = (group_of[c.flat(l.a)], group_of[c.flat(l.b)]);
+            let (ga, gb) = (ga.min(gb), ga.max(gb));
+            if ga == gb {
+                continue;
+            }
+            let e = match edges.iter_mut().position(|e| e.a == ga && e.b == gb) {
+                Some(p) => &mut edges[p],
+                None => {
+                    edges.push(GroupEdge {
+                        a: ga,
+                        b: gb,
+                        t_bin_s: vec![f32::INFINITY; n],
+                    });
+                    let last = edges.len() - 1;
+                    &mut edges[last]
+                }
+            };
+            for (o, v) in e.t_bin_s.iter_mut().zip(self.isl_row(i)) {
+                *o = o.min(*v);
+            }
+        }
+        edges.par_iter_mut().for_each(|e| {
+            let raw = std::mem::take(&mut e.t_bin_s);
+            e.t_bin_s = vec![0.0; n];
+            sliding_min(&raw, back, fwd, &mut e.t_bin_s, &mut Scratch::default());
+        });
+        edges
+    }
+
+    /// How the orbits sync with each other in `computed` mode: per neighbouring-orbit edge, the
+    /// raw sub-ns peaks of its conjugate links and their spacing, and with holdover, how often
+    /// the edge and the whole constellation are in sync below [`EVENT_THRESHOLD_S`].
+    pub fn inter_orbit_report(&self, holdover: Holdover) -> InterOrbitReport {
+        let n = self.steps;
+        let c = &self.constellation;
+        let thr = EVENT_THRESHOLD_S as f32;
+        let offsets = holdover.offsets(self.step_s);
+        let mut edges = Vec::new();
+        let mut orbit_edges: Vec<(usize, usize, Vec<f32>)> = Vec::new();
+        let mut pairs: Vec<(usize, usize)> = self
+            .inter_orbit
+            .iter()
+            .map(|l| (l.a.orbit, l.b.orbit))
+            .collect();
+        pairs.dedup();
+        for (ma, mb) in pairs {
+            let links: Vec<usize> = (0..self.inter_orbit.len())
+                .filter(|&i| (self.inter_orbit[i].a.orbit, self.inter_orbit[i].b.orbit) == (ma, mb))
+                .collect();
+            let mut raw = vec![f32::INFINITY; n];
+            let mut best_count = vec![0usize; c.sats_per_orbit];
+            for t in 0..n {
+                let mut best = (f32::INFINITY, None);
+                for (j, &i) in links.iter().enumerate() {
+                    let v = self.isl_row(i)[t];
+                    if v < best.0 {
+                        best = (v, Some(j));
+                    }
+                }
+                raw[t] = best.0;
+                if let (true, Some(j)) = (best.0 < thr, best.1) {
+                    best_count[j] += 1;
+                }
+            }
+            let peaks = runs_below(&raw, thr);
+            let spacing_min = if peaks.len() > 1 {
+                Some(
+                    (peaks[peaks.len() - 1].0 - peaks[0].0) as f64 * self.step_s
+                        / 60.0
+                        / (peaks.len() - 1) as f64,
+                )
+            } else {
+                None
+            };
+            let sub_ns_steps = raw.iter().filter(|v| **v < thr).count();
+            let windowed = match offsets {
+                Some((b, f)) => {
+                    let mut w = vec![0.0; n];
+                    sliding_min(&raw, b, f, &mut w, &mut Scratch::default());
+                    w
+                }
+                None => vec![f32::INFINITY; n],
+            };
+            let synced = windowed.iter().filter(|v| **v < thr).count();
+            let busiest = best_count
+                .iter()
+                .enumerate()
+                .max_by_key(|(_, n)| **n)
+                .filter(|(_, n)| **n > 0)
+                .map(|(j, _)| (self.inter_orbit[links[j]].a, self.inter_orbit[links[j]].b));
+            edges.push(OrbitEdgeReport {
+                orbits: (ma, mb),
+                seam: self.inter_orbit[links[0]].seam,
+                sub_ns_peaks: peaks.len(),
+                mean_peak_spacing_min: spacing_min,
+                sub_ns_fraction_pct: 100.0 * sub_ns_steps as f64 / n as f64,
+                synced_fraction_pct: 100.0 * synced as f64 / n as f64,
+                busiest_link: busiest,
+            });
+            orbit_edges.push((ma, mb, windowed));
+        }
+        // All orbits in sync: the orbit graph's sub-ns edges connect every orbit.
+        let mut all = 0usize;
+        for t in 0..n {
+            let mut uf = UnionFind::new(c.orbits);
+            for (a, b, w) in &orbit_edges {
+                if w[t] < thr {
+                    uf.union(*a, *b);
+                }
+            }
+            if uf.components == 1 {
+                all += 1;
+            }
+        }
+        InterOrbitReport {
+            holdover_s: holdover.tau_s,
+            edges,
+            all_orbits_synced_pct: 100.0 * all as f64 / n as f64,
+        }
+    }
+}
+
+/// Maximal runs `(start, end_exclusive)` of samples below `thr`.
+pub fn runs_below(x: &[f32], thr: f32) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    let mut start = None;
+    for (i, v) in x.iter().enumerate() {
+        match (*v < thr, start) {
+            (true, None) => start = Some(i),
+            (false, Some(s)) => {
+                out.push((s, i));
+                start = None;
+            }
+            _ => {}
+        }
+    }
+    if let Some(s) = start {
+        out.push((s, x.len()));
+    }
+    out
+}
+
+/// One neighbouring-orbit edge of the computed master clock.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OrbitEdgeReport {
+    /// The two orbits (m, m').
+    pub orbits: (usize, usize),
+    /// Whether this is the counter-rotating seam.
+    pub seam: bool,
+    /// Number of separate raw sub-ns peaks of the edge's best conjugate link.
+    pub sub_ns_peaks: usize,
+    /// Mean spacing between peak starts, minutes.
+    pub mean_peak_spacing_min: Option<f64>,
+    /// Share of the grid with a raw sub-ns link, %.
+    pub sub_ns_fraction_pct: f64,
+    /// Share of the grid where the edge is in sync with holdover, %.
+    pub synced_fraction_pct: f64,
+    /// The conjugate link that was the best sub-ns link most often.
+    pub busiest_link: Option<(SatId, SatId)>,
+}
+
+/// How often the orbits are in sync, and through which links (computed mode).
+#[derive(Debug, Clone, PartialEq)]
+pub struct InterOrbitReport {
+    /// The holdover, s.
+    pub holdover_s: f64,
+    /// One entry per neighbouring-orbit edge.
+    pub edges: Vec<OrbitEdgeReport>,
+    /// Share of the grid where every orbit is connected by in-sync edges, %.
+    pub all_orbits_synced_pct: f64,
+}
+
+/// An edge between two clock groups, with its windowed t_bin row.
+#[derive(Debug, Clone)]
+struct GroupEdge {
+    a: usize,
+    b: usize,
+    t_bin_s: Vec<f32>,
+}
+
+/// The conjugate links between neighbouring orbits m and m+1 (and the seam, if enabled).
+fn inter_orbit_links(s: &Scenario, c: &Constellation) -> Vec<InterOrbitLink> {
+    let mut out = Vec::new();
+    let mut add = |ma: usize, mb: usize, seam: bool| {
+        for k in 1..=c.sats_per_orbit {
+            let (x, y) = (SatId { orbit: ma, index: k }, SatId { orbit: mb, index: k });
+            let (a, b) = if x <= y { (x, y) } else { (y, x) };
+            out.push(InterOrbitLink { a, b, seam });
+        }
+    };
+    for m in 0..c.orbits.saturating_sub(1) {
+        add(m, m + 1, false);
+    }
+    if s.constellation.seam_links && c.orbits > 2 {
+        add(0, c.orbits - 1, true);
+    }
+    out
+}
+
+/// A union-find over `n` nodes.
+struct UnionFind {
+    parent: Vec<usize>,
+    components: usize,
+}
+
+impl UnionFind {
+    fn new(n: usize) -> Self {
+        UnionFind {
+            parent: (0..n).collect(),
+            components: n,
+        }
+    }
+
+    fn find(&mut self, mut x: usize) -> usize {
+        while self.parent[x] != x {
+            self.parent[x] = self.parent[self.parent[x]];
+            x = self.parent[x];
+        }
+        x
+    }
+
+    /// Joins the sets of `a` and `b`; returns the new root and the absorbed root, or `None` if
+    /// they were already joined.
+    fn union(&mut self, a: usize, b: usize) -> Option<(usize, usize)> {
+        let (ra, rb) = (self.find(a), self.find(b));
+        if ra == rb {
+            return None;
+        }
+        self.parent[rb] = ra;
+        self.components -= 1;
+        Some((ra, rb))
+    }
+}
+
+/// Bottleneck (minimax) path values between station pairs, per step, over a graph whose nodes
+/// are the clock groups and the stations. Station `i` joins group `g` with weight
+/// `rows[i][g][t]`; groups join each other through `edges`. Per step this is Kruskal's
+/// algorithm: the weight at which two stations first fall into one component is the
+/// bottleneck of the best path between them (a minimum spanning tree holds every minimax path).
+fn bottleneck_traces(
+    n: usize,
+    ngroups: usize,
+    rows: &[Vec<f32>],
+    edges: &[GroupEdge],
+    pairs: &[(usize, usize)],
+) -> Vec<Vec<f32>> {
+    let nst = rows.len();
+    let chunk = 2048;
+    let mut time_major = vec![f32::INFINITY; n * pairs.len()];
+    time_major
+        .par_chunks_mut(chunk * pairs.len().max(1))
+        .enumerate()
+        .for_each(|(ci, out)| {
+            let mut list: Vec<(f32, usize, usize)> = Vec::new();
+            let mut merged = vec![f32::INFINITY; nst * nst];
+            let mut members: Vec<Vec<usize>> = Vec::new();
+            for (j, out_t) in out.chunks_mut(pairs.len().max(1)).enumerate() {
+                let t = ci * chunk + j;
+                list.clear();
+                for (s, r) in rows.iter().enumerate() {
+                    for g in 0..ngroups {
+                        let v = r[g * n + t];
+                        if v.is_finite() {
+                            list.push((v, ngroups + s, g));
+                        }
+                    }
+                }
+                for e in edges {
+                    let v = e.t_bin_s[t];
+                    if v.is_finite() {
+                        list.push((v, e.a, e.b));
+                    }
+                }
+                list.sort_unstable_by(|x, y| x.0.total_cmp(&y.0));
+                let mut uf = UnionFind::new(ngroups + nst);
+                members.clear();
+                members.extend((0..ngroups + nst).map(|i| {
+                    if i >= ngroups {
+                        vec![i - ngroups]
+                    } else {
+                        Vec::new()
+                    }
+                }));
+                merged.fill(f32::INFINITY);
+                for &(w, x, y) in &list {
+                    if let Some((root, gone)) = uf.union(x, y) {
+                        let moved = std::mem::take(&mut members[gone]);
+                        for &p in &moved {
+                            for &q in &members[root] {
+                                merged[p * nst + q] = w;
+                                merged[q * nst + p] = w;
+                            }
+                        }
+                        members[root].extend(moved);
+                    }
+                }
+                for (o, &(a, b)) in out_t.iter_mut().zip(pairs) {
+                    *o = merged[a * nst + b];
+                }
+            }
+        });
+    let mut out = vec![vec![0f32; n]; pairs.len()];
+    for (t, row) in time_major.chunks(pairs.len().max(1)).enumerate() {
+        for (p, v) in row.iter().enumerate() {
+            out[p][t] = *v;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::window::WindowKind;
+
+    fn short_day(name: &str, duration_s: f64, cities: &[&str]) -> DayAnalysis {
+        let mut s = Scenario::builtin(name).unwrap();
+        s.time.duration_s = duration_s;
+        let stations = cities.iter().map(|c| Station::parse(c, &s).unwrap()).collect();
+        DayAnalysis::compute(&s, stations, &())
+    }
+
+    #[test]
+    fn empty_window_is_invisible() {
+        let d = short_day("single-orbit", 3600.0, &["New York", "Montreal"]);
+        let h = Holdover::new(0.0, WindowKind::Centered).unwrap();
+        for m in Mode::ALL {
+            let tr = d.pair_traces(h, m, &[(0, 1)], &());
+            assert!(tr[0].iter().all(|v| v.is_infinite()));
+        }
+    }
+
+    /// With every orbit one clock and perfect inter-orbit links, computed mode must equal the
+    /// master clock; with no inter-orbit links it must equal intra-orbit. Checked against the
+    /// brute-force forms of model.md section 4.
+    #[test]
+    fn modes_match_their_definitions() {
+        let d = short_day("master-clock", 7200.0, &["New York", "Madrid", "Beijing"]);
+        let h = Holdover::new(600.0, WindowKind::Centered).unwrap();
+        let (back, fwd) = h.offsets(1.0).unwrap();
+        let n = d.steps;
+        let c = &d.constellation;
+        let win = |row: &[f32]| {
+            let mut o = vec![0.0; n];
+            sliding_min(row, back, fwd, &mut o, &mut Scratch::default());
+            o
+        };
+        let best = |st: usize, sats: &[SatId]| {
+            let mut acc = vec![f32::INFINITY; n];
+            for s in sats {
+                for (a, v) in acc.iter_mut().zip(win(d.ground_row(st, *s))) {
+                    *a = a.min(v);
+                }
+            }
+            acc
+        };
+        let all: Vec<SatId> = (0..c.len()).map(|f| c.id(f)).collect();
+        for &(a, b) in &[(0usize, 1usize), (0, 2)] {
+            let disc = d.pair_traces(h, Mode::Disconnected, &[(a, b)], &());
+            let intra = d.pair_traces(h, Mode::IntraOrbit, &[(a, b)], &());
+            let master = d.pair_traces(h, Mode::MasterClock, &[(a, b)], &());
+            let computed = d.pair_traces(h, Mode::Computed, &[(a, b)], &());
+            let mut e_disc = vec![f32::INFINITY; n];
+            for s in &all {
+                let (x, y) = (best(a, &[*s]), best(b, &[*s]));
+                for t in 0..n {
+                    e_disc[t] = e_disc[t].min(x[t].max(y[t]));
+                }
+            }
+            let mut e_intra = vec![f32::INFINITY; n];
+            for m in 0..c.orbits {
+                let sats: Vec<SatId> =
+                    (1..=c.sats_per_orbit).map(|k| SatId { orbit: m, index: k }).collect();
+                let (x, y) = (best(a, &sats), best(b, &sats));
+                for t in 0..n {
+                    e_intra[t] = e_intra[t].min(x[t].max(y[t]));
+                }
+            }
+            let (x, y) = (best(a, &all), best(b, &all));
+            let e_master: Vec<f32> = (0..n).map(|t| x[t].max(y[t])).collect();
+            assert_eq!(disc[0], e_disc);
+            assert_eq!(intra[0], e_intra);
+            assert_eq!(master[0], e_master);
+            for t in 0..n {
+                // The computed master clock is bounded by the assumed one and by intra-orbit.
+                assert!(computed[0][t] >= master[0][t]);
+                assert!(computed[0][t] <= intra[0][t]);
+            }
+        }
+    }
+
+    #[test]
+    fn conjugate_links_peak_every_few_minutes() {
+        let d = short_day("master-clock", 86_400.0, &["New York"]);
+        let r = d.inter_orbit_report(Holdover::new(300.0, WindowKind::Centered).unwrap());
+        assert_eq!(r.edges.len(), 4);
+        for e in &r.edges {
+            let spacing = e.mean_peak_spacing_min.unwrap();
+            // The paper: sub-ns inter-orbit peaks about every 4.5 min.
+            assert!((4.0..=5.0).contains(&spacing), "{:?}", e);
+            assert!(e.synced_fraction_pct > 99.0, "{:?}", e);
+        }
+        assert!(r.all_orbits_synced_pct > 99.0, "{}", r.all_orbits_synced_pct);
+    }
+}

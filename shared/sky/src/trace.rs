@@ -164,17 +164,8 @@ impl DayAnalysis {
                 progress.add(1);
             });
 
-        let clearance = scenario.earth.radius_m + scenario.link.sat_link_clearance_m;
         let orbit_connected = (0..c.orbits)
-            .map(|m| {
-                let n = c.sats_per_orbit;
-                n == 1
-                    || (1..=n).all(|k| {
-                        let a = c.state(SatId { orbit: m, index: k }, 0.0).pos_eci_m;
-                        let b = c.state(SatId { orbit: m, index: k % n + 1 }, 0.0).pos_eci_m;
-                        geometry::sat_visible(&a, &b, clearance)
-                    })
-            })
+            .map(|m| orbit_is_one_clock(scenario, &c, m))
             .collect();
 
         DayAnalysis {
@@ -546,8 +537,21 @@ struct GroupEdge {
     t_bin_s: Vec<f32>,
 }
 
+/// Whether the neighbouring satellites of orbit `m` see each other, which makes the orbit one
+/// clock (same-orbit links are exact, v_rad = 0). Circular orbits make this time-independent.
+pub(crate) fn orbit_is_one_clock(s: &Scenario, c: &Constellation, m: usize) -> bool {
+    let n = c.sats_per_orbit;
+    let clearance = s.earth.radius_m + s.link.sat_link_clearance_m;
+    n == 1
+        || (1..=n).all(|k| {
+            let a = c.state(SatId { orbit: m, index: k }, 0.0).pos_eci_m;
+            let b = c.state(SatId { orbit: m, index: k % n + 1 }, 0.0).pos_eci_m;
+            geometry::sat_visible(&a, &b, clearance)
+        })
+}
+
 /// The conjugate links between neighbouring orbits m and m+1 (and the seam, if enabled).
-fn inter_orbit_links(s: &Scenario, c: &Constellation) -> Vec<InterOrbitLink> {
+pub(crate) fn inter_orbit_links(s: &Scenario, c: &Constellation) -> Vec<InterOrbitLink> {
     let mut out = Vec::new();
     let mut add = |ma: usize, mb: usize, seam: bool| {
         for k in 1..=c.sats_per_orbit {

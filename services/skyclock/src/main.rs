@@ -1,1 +1,62 @@
-fn main() {}
+//! `skyclock`: the offline command-line tool over skyclock's libraries.
+//!
+//! It computes figures of merit, sync traces and precision shadows from the sky model, and
+//! prints the paper's tables next to skyclock's values. The work lives in `skyclock-sky`; this
+//! binary parses flags, reads scenario files, shows progress and writes CSV, JSON and PNG.
+
+mod common;
+mod fom;
+mod paper;
+mod plot;
+mod shadow;
+mod trace;
+
+use clap::{Parser, Subcommand};
+
+/// skyclock: quantum clock synchronization from satellites (arXiv:2311.11155), offline tools.
+///
+/// Scenarios: the built-ins `single-orbit` (1 polar orbit of 10 satellites at 500 km, the paper
+/// profile), `master-clock` (5 orbits of 10) and `realistic` (the master clock with atmosphere,
+/// a 350 ps jitter floor and exact light times), or a TOML file (see `skyclock scenario`).
+/// Stations: a catalogue city (case and punctuation ignored) or `LAT,LON` in degrees.
+#[derive(Debug, Parser)]
+#[command(name = "skyclock", version, about, long_about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Figures of merit of station pairs over the scenario's day (model.md section 5): average
+    /// precision, largest gap between sub-ns events (min) and connected fraction (%).
+    Fom(fom::Args),
+    /// Sync trace of a station pair: precision P = -log10(t_bin / 1 s) per step and mode, as CSV
+    /// and a PNG plot with the 1 ns line.
+    Trace(trace::Args),
+    /// Precision shadows at one instant: the ground cells that can sync below a threshold, as CSV
+    /// and a PNG map with the satellites' sub-points.
+    Shadow(shadow::Args),
+    /// The paper's tables (arXiv:2311.11155 Tables 1 and 2) next to skyclock's computed values.
+    Paper(paper::Args),
+    /// Prints a scenario as TOML with every field and its value (a starting point for a file).
+    Scenario(common::ScenarioArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Fom(a) => fom::run(a),
+        Command::Trace(a) => trace::run(a),
+        Command::Shadow(a) => shadow::run(a),
+        Command::Paper(a) => paper::run(a),
+        Command::Scenario(a) => common::print_scenario(a),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("skyclock: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -13,19 +13,71 @@ pub struct City {
 
 /// The 13 cities of model.md section 7, geocentric latitude and longitude in degrees.
 pub const CITIES: [City; 13] = [
-    City { name: "New York", lat_deg: 40.7128, lon_deg: -74.0060 },
-    City { name: "Montreal", lat_deg: 45.5017, lon_deg: -73.5673 },
-    City { name: "Port-au-Prince", lat_deg: 18.5944, lon_deg: -72.3074 },
-    City { name: "Puerto Montt", lat_deg: -41.4689, lon_deg: -72.9411 },
-    City { name: "Salt Lake City", lat_deg: 40.7608, lon_deg: -111.8910 },
-    City { name: "Madrid", lat_deg: 40.4168, lon_deg: -3.7038 },
-    City { name: "Beijing", lat_deg: 39.9042, lon_deg: 116.4074 },
-    City { name: "Seattle", lat_deg: 47.6062, lon_deg: -122.3321 },
-    City { name: "London", lat_deg: 51.5074, lon_deg: -0.1278 },
-    City { name: "Rio Grande", lat_deg: -32.0350, lon_deg: -52.0986 },
-    City { name: "New Delhi", lat_deg: 28.6139, lon_deg: 77.2090 },
-    City { name: "Cape Town", lat_deg: -33.9249, lon_deg: 18.4241 },
-    City { name: "Sydney", lat_deg: -33.8688, lon_deg: 151.2093 },
+    City {
+        name: "New York",
+        lat_deg: 40.7128,
+        lon_deg: -74.0060,
+    },
+    City {
+        name: "Montreal",
+        lat_deg: 45.5017,
+        lon_deg: -73.5673,
+    },
+    City {
+        name: "Port-au-Prince",
+        lat_deg: 18.5944,
+        lon_deg: -72.3074,
+    },
+    City {
+        name: "Puerto Montt",
+        lat_deg: -41.4689,
+        lon_deg: -72.9411,
+    },
+    City {
+        name: "Salt Lake City",
+        lat_deg: 40.7608,
+        lon_deg: -111.8910,
+    },
+    City {
+        name: "Madrid",
+        lat_deg: 40.4168,
+        lon_deg: -3.7038,
+    },
+    City {
+        name: "Beijing",
+        lat_deg: 39.9042,
+        lon_deg: 116.4074,
+    },
+    City {
+        name: "Seattle",
+        lat_deg: 47.6062,
+        lon_deg: -122.3321,
+    },
+    City {
+        name: "London",
+        lat_deg: 51.5074,
+        lon_deg: -0.1278,
+    },
+    City {
+        name: "Rio Grande",
+        lat_deg: -32.0350,
+        lon_deg: -52.0986,
+    },
+    City {
+        name: "New Delhi",
+        lat_deg: 28.6139,
+        lon_deg: 77.2090,
+    },
+    City {
+        name: "Cape Town",
+        lat_deg: -33.9249,
+        lon_deg: 18.4241,
+    },
+    City {
+        name: "Sydney",
+        lat_deg: -33.8688,
+        lon_deg: 151.2093,
+    },
 ];
 
 /// Folds a name for matching: lower case, letters and digits only.

@@ -62,6 +62,8 @@ pub struct Constellation {
     pub rate_rad_per_s: f64,
     /// Plane angle th_m of each orbit, rad.
     pub plane_rad: Vec<f64>,
+    /// (sin th_m, cos th_m) of each orbit, precomputed for the day loop.
+    plane_sin_cos: Vec<(f64, f64)>,
     /// Polar-angle offset between neighbouring orbits, rad.
     pub offset_rad: f64,
     /// Polar angle added to every satellite at t = 0, rad.
@@ -94,6 +96,9 @@ impl Constellation {
             // Kepler's third law for a circular orbit.
             rate_rad_per_s: (s.earth.gm_m3_per_s2 / radius_m.powi(3)).sqrt(),
             plane_rad: (0..c.orbits).map(|m| m as f64 * spacing).collect(),
+            plane_sin_cos: (0..c.orbits)
+                .map(|m| (m as f64 * spacing).sin_cos())
+                .collect(),
             offset_rad: c.polar_offset_deg.to_radians(),
             phase_rad: c.initial_phase_deg.to_radians(),
             telescope_radius_m,
@@ -159,8 +164,7 @@ impl Constellation {
     /// analysis, which rotates the angle incrementally).
     #[inline]
     pub fn state_at_angle(&self, orbit: usize, sin_phi: f64, cos_phi: f64) -> State {
-        let th = self.plane_rad[orbit];
-        let (st, ct) = th.sin_cos();
+        let (st, ct) = self.plane_sin_cos[orbit];
         let r = self.radius_m;
         let v = r * self.rate_rad_per_s;
         State {
@@ -188,6 +192,8 @@ pub struct Station {
     pub radius_m: f64,
     /// Earth rotation rate Omega, rad/s.
     pub omega_rad_per_s: f64,
+    /// (sin lat, cos lat), precomputed for the day loop.
+    lat_sin_cos: (f64, f64),
 }
 
 impl Station {
@@ -197,6 +203,7 @@ impl Station {
             name: name.to_string(),
             lat_rad: lat_deg.to_radians(),
             lon_rad: lon_deg.to_radians(),
+            lat_sin_cos: lat_deg.to_radians().sin_cos(),
             radius_m: s.earth.radius_m,
             omega_rad_per_s: s.earth.rotation_rate_rad_per_s(),
         }
@@ -247,7 +254,7 @@ impl Station {
     /// ECI state for a rotation angle `lon + Omega t` given by its sine and cosine.
     #[inline]
     pub fn state_at_angle(&self, sin_a: f64, cos_a: f64) -> State {
-        let (sl, cl) = self.lat_rad.sin_cos();
+        let (sl, cl) = self.lat_sin_cos;
         let r = self.radius_m;
         let w = self.omega_rad_per_s;
         State {
@@ -289,7 +296,11 @@ mod tests {
         let a = c.state(id, 100.0);
         let b = c.state(id, 100.0 + dt);
         let fd = (b.pos_eci_m - a.pos_eci_m) / dt;
-        assert!((fd - a.vel_eci_mps).norm() < 0.1, "{fd} vs {}", a.vel_eci_mps);
+        assert!(
+            (fd - a.vel_eci_mps).norm() < 0.1,
+            "{fd} vs {}",
+            a.vel_eci_mps
+        );
         let st = Station::parse("Sydney", &s).unwrap();
         let a = st.state(100.0);
         let b = st.state(100.0 + dt);

@@ -51,7 +51,9 @@ pub enum ScenarioError {
 #[non_exhaustive]
 pub enum SkyError {
     /// A satellite written other than `M:K`.
-    #[error("satellite {text:?} is not of the form M:K (orbit from 0, satellite from 1), e.g. 0:3")]
+    #[error(
+        "satellite {text:?} is not of the form M:K (orbit from 0, satellite from 1), e.g. 0:3"
+    )]
     BadSatId {
         /// The text given.
         text: String,

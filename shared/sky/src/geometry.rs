@@ -112,8 +112,11 @@ mod tests {
         let c = Constellation::new(&s);
         // Station at latitude 30 deg, longitude 0: in orbit 0's plane (th = 0).
         let st = Station::new("track", 30.0, 0.0, &s);
-        let id = SatId { orbit: 0, index: 10 }; // phi0 = 2 pi
-        // The satellite is overhead when its polar angle is 60 deg (colatitude of the station).
+        let id = SatId {
+            orbit: 0,
+            index: 10,
+        }; // phi0 = 2 pi
+           // The satellite is overhead when its polar angle is 60 deg (colatitude of the station).
         let t_cul = (60f64.to_radians()) / c.rate_rad_per_s;
         let at = |t: f64| (c.state(id, t), st.state(t));
         let (sat, gs) = at(t_cul);
@@ -158,7 +161,11 @@ mod tests {
         assert!(ground_visible(&at(limit - 1e-6), &gs, 0.0));
         assert!(!ground_visible(&at(limit + 1e-6), &gs, 0.0));
         // 30 deg minimum elevation shrinks the cap.
-        assert!(!ground_visible(&at(limit - 1e-3), &gs, 30f64.to_radians().sin()));
+        assert!(!ground_visible(
+            &at(limit - 1e-3),
+            &gs,
+            30f64.to_radians().sin()
+        ));
     }
 
     /// model.md section 2: at 500 km, 9 equally spaced satellites per orbit keep every neighbour
@@ -181,7 +188,10 @@ mod tests {
         // Rotating Earth; the station sits where the satellite's sub-point is at culmination:
         // r_B - r_A is then parallel to r_A, perpendicular to v_A = Omega z x r_A.
         let (s, c) = single();
-        let id = SatId { orbit: 0, index: 10 };
+        let id = SatId {
+            orbit: 0,
+            index: 10,
+        };
         let t = 900.0;
         let sat = c.state(id, t).pos_eci_m;
         let omega = s.earth.rotation_rate_rad_per_s();

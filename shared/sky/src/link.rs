@@ -12,7 +12,12 @@ pub fn rayleigh_range_m(waist_m: f64, wavelength_m: f64) -> f64 {
 /// Free-space diffraction efficiency (model.md section 3): a Gaussian beam of waist `w0` received
 /// by a telescope of radius `r_rx` at distance `L`,
 /// `w(L) = w0 sqrt(1 + (L / L_R)^2)`, `eta_fs = 1 - exp(-2 r_rx^2 / w(L)^2)`.
-pub fn free_space_efficiency(waist_m: f64, rx_radius_m: f64, wavelength_m: f64, range_m: f64) -> f64 {
+pub fn free_space_efficiency(
+    waist_m: f64,
+    rx_radius_m: f64,
+    wavelength_m: f64,
+    range_m: f64,
+) -> f64 {
     Beam::new(waist_m, rx_radius_m, wavelength_m).efficiency(range_m)
 }
 
@@ -208,9 +213,9 @@ impl LinkModel {
     /// The model of a link between satellites with telescopes `a_radius_m` and `b_radius_m`.
     pub fn sat(s: &Scenario, a_radius_m: f64, b_radius_m: f64) -> LinkModel {
         let l = &s.link;
-        let floor = l
-            .floor
-            .map_or(0.0, |f| jitter_floor_s(f.jitter_sat_ps, f.jitter_sat_ps, l.n_min));
+        let floor = l.floor.map_or(0.0, |f| {
+            jitter_floor_s(f.jitter_sat_ps, f.jitter_sat_ps, l.n_min)
+        });
         LinkModel {
             beam_ab: Beam::new(a_radius_m, b_radius_m, l.wavelength_m),
             beam_ba: Beam::new(b_radius_m, a_radius_m, l.wavelength_m),
@@ -229,7 +234,10 @@ impl LinkModel {
     #[inline]
     pub fn visible(&self, a: &State, b: &State) -> bool {
         if self.ground {
-            geometry::ground_visible(&b.pos_eci_m, &a.pos_eci_m, self.sin_min_elevation)
+            // Cheap rejection first: below the horizon (r_sat - r_gs) . r_gs < 0.
+            (b.pos_eci_m - a.pos_eci_m).dot(&a.pos_eci_m) >= 0.0
+                && (self.sin_min_elevation == 0.0
+                    || geometry::ground_visible(&b.pos_eci_m, &a.pos_eci_m, self.sin_min_elevation))
         } else {
             geometry::sat_visible(&a.pos_eci_m, &b.pos_eci_m, self.clearance_radius_m)
         }
@@ -238,7 +246,7 @@ impl LinkModel {
     /// Channel transmissions (T_AB, T_BA) at the given geometry.
     #[inline]
     pub fn transmissions(&self, a: &State, b: &State, range_m: f64) -> (f64, f64) {
-        let atm = if self.ground {
+        let atm = if self.ground && self.atmosphere != Atmosphere::None {
             let cz = geometry::cos_zenith(&b.pos_eci_m, &a.pos_eci_m);
             atmosphere_transmission(&self.atmosphere, cz)
         } else {
@@ -281,7 +289,13 @@ pub fn link_state(s: &Scenario, c: &Constellation, link: &Link, t_s: f64) -> Lin
             let model = LinkModel::ground(s, c.telescope_m(*sat));
             let fa = |u: f64| station.state(u);
             let fb = |u: f64| c.state(*sat, u);
-            build_state(t_s, &model, fa, fb, [l.kappa_ground, l.kappa_ground, l.kappa_sat, l.kappa_sat])
+            build_state(
+                t_s,
+                &model,
+                fa,
+                fb,
+                [l.kappa_ground, l.kappa_ground, l.kappa_sat, l.kappa_sat],
+            )
         }
         Link::Sat { a, b } => {
             let model = LinkModel::sat(s, c.telescope_m(*a), c.telescope_m(*b));

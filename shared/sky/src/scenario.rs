@@ -89,7 +89,7 @@ impl Earth {
     pub fn rotation_rate_rad_per_s(&self) -> f64 {
         match self.rotation {
             Rotation::Paper => 2.0 * std::f64::consts::PI / 86_400.0,
-            Rotation::Sidereal => 2.0 * std::f64::consts::PI / 86_164.0905,
+            Rotation::Sidereal => 2.0 * std::f64::consts::PI / 86_164.090_5,
             Rotation::None => 0.0,
         }
     }
@@ -355,13 +355,28 @@ impl Scenario {
         check("earth.gm_m3_per_s2", e.gm_m3_per_s2, 1e10, 1e18)?;
         let c = &self.constellation;
         check("constellation.orbits", c.orbits as f64, 1.0, 64.0)?;
-        check("constellation.sats_per_orbit", c.sats_per_orbit as f64, 1.0, 1000.0)?;
+        check(
+            "constellation.sats_per_orbit",
+            c.sats_per_orbit as f64,
+            1.0,
+            1000.0,
+        )?;
         check("constellation.altitude_m", c.altitude_m, 1e5, 1e8)?;
         if let Some(p) = c.plane_spacing_deg {
             check("constellation.plane_spacing_deg", p, 0.0, 180.0)?;
         }
-        check("constellation.polar_offset_deg", c.polar_offset_deg, -180.0, 180.0)?;
-        check("constellation.initial_phase_deg", c.initial_phase_deg, -360.0, 360.0)?;
+        check(
+            "constellation.polar_offset_deg",
+            c.polar_offset_deg,
+            -180.0,
+            180.0,
+        )?;
+        check(
+            "constellation.initial_phase_deg",
+            c.initial_phase_deg,
+            -360.0,
+            360.0,
+        )?;
         check(
             "constellation.sat_telescope_radius_m",
             c.sat_telescope_radius_m,
@@ -370,13 +385,12 @@ impl Scenario {
         )?;
         for (i, o) in c.telescope_overrides.iter().enumerate() {
             let field = format!("constellation.telescope_overrides[{i}]");
-            let id = crate::constellation::SatId::parse(&o.sat).map_err(|_| {
-                ScenarioError::Invalid {
+            let id =
+                crate::constellation::SatId::parse(&o.sat).map_err(|_| ScenarioError::Invalid {
                     field: format!("{field}.sat"),
                     value: o.sat.clone(),
                     expected: "a satellite written M:K".into(),
-                }
-            })?;
+                })?;
             if id.orbit >= c.orbits || id.index < 1 || id.index > c.sats_per_orbit {
                 return Err(ScenarioError::Invalid {
                     field: format!("{field}.sat"),
@@ -437,7 +451,12 @@ impl Scenario {
             }
         }
         check("link.min_elevation_deg", l.min_elevation_deg, 0.0, 89.0)?;
-        check("link.sat_link_clearance_m", l.sat_link_clearance_m, 0.0, 1e6)?;
+        check(
+            "link.sat_link_clearance_m",
+            l.sat_link_clearance_m,
+            0.0,
+            1e6,
+        )?;
         if let Some(f) = l.floor {
             check("link.floor.jitter_ground_ps", f.jitter_ground_ps, 0.0, 1e6)?;
             check("link.floor.jitter_sat_ps", f.jitter_sat_ps, 0.0, 1e6)?;
@@ -538,7 +557,10 @@ mod tests {
     fn unknown_station_is_rejected() {
         let err = Scenario::from_toml_str("stations = [\"Atlantis\"]\n").unwrap_err();
         let msg = err.to_string();
-        assert!(msg.contains("stations[0]") && msg.contains("Atlantis"), "{msg}");
+        assert!(
+            msg.contains("stations[0]") && msg.contains("Atlantis"),
+            "{msg}"
+        );
     }
 
     #[test]
@@ -550,13 +572,17 @@ mod tests {
 
     #[test]
     fn atmosphere_models_parse() {
-        let s = Scenario::from_toml_str("[link.atmosphere]\nmodel = \"khatri\"\neta_zenith = 0.7\n")
-            .unwrap();
+        let s =
+            Scenario::from_toml_str("[link.atmosphere]\nmodel = \"khatri\"\neta_zenith = 0.7\n")
+                .unwrap();
         assert_eq!(s.link.atmosphere, Atmosphere::Khatri { eta_zenith: 0.7 });
         let err =
             Scenario::from_toml_str("[link.atmosphere]\nmodel = \"flat\"\ntransmission = 0\n")
                 .unwrap_err();
-        assert!(err.to_string().contains("link.atmosphere.transmission"), "{err}");
+        assert!(
+            err.to_string().contains("link.atmosphere.transmission"),
+            "{err}"
+        );
     }
 
     #[test]

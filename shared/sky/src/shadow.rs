@@ -74,8 +74,12 @@ pub fn shadow(s: &Scenario, req: ShadowRequest) -> Result<ShadowGrid, SkyError> 
     let res = req.resolution_deg;
     let nlat = (180.0 / res).round() as usize;
     let nlon = (360.0 / res).round() as usize;
-    let lat_deg: Vec<f64> = (0..nlat).map(|i| -90.0 + (i as f64 + 0.5) * 180.0 / nlat as f64).collect();
-    let lon_deg: Vec<f64> = (0..nlon).map(|j| -180.0 + (j as f64 + 0.5) * 360.0 / nlon as f64).collect();
+    let lat_deg: Vec<f64> = (0..nlat)
+        .map(|i| -90.0 + (i as f64 + 0.5) * 180.0 / nlat as f64)
+        .collect();
+    let lon_deg: Vec<f64> = (0..nlon)
+        .map(|j| -180.0 + (j as f64 + 0.5) * 360.0 / nlon as f64)
+        .collect();
     let step = s.time.step_s;
     let window: Vec<f64> = match req.holdover.offsets(step) {
         Some((back, fwd)) => (-(back as i64)..=fwd as i64)
@@ -109,7 +113,8 @@ pub fn shadow(s: &Scenario, req: ShadowRequest) -> Result<ShadowGrid, SkyError> 
                         continue;
                     }
                     // Longitudes within the cap at this latitude (spherical law of cosines).
-                    let cos_dl = (cap.cos() - phi.sin() * sub_lat.sin()) / (phi.cos() * sub_lat.cos());
+                    let cos_dl =
+                        (cap.cos() - phi.sin() * sub_lat.sin()) / (phi.cos() * sub_lat.cos());
                     let half = if cos_dl <= -1.0 || !cos_dl.is_finite() {
                         std::f64::consts::PI
                     } else if cos_dl >= 1.0 {
@@ -118,7 +123,8 @@ pub fn shadow(s: &Scenario, req: ShadowRequest) -> Result<ShadowGrid, SkyError> 
                         cos_dl.acos()
                     };
                     let span = ((half.to_degrees() / 360.0) * nlon as f64).ceil() as i64 + 1;
-                    let centre = (((sub_lon.to_degrees() + 180.0) / 360.0 * nlon as f64).floor()) as i64;
+                    let centre =
+                        (((sub_lon.to_degrees() + 180.0) / 360.0 * nlon as f64).floor()) as i64;
                     let (lo, hi) = if 2 * span + 1 >= nlon as i64 {
                         (0, nlon as i64 - 1)
                     } else {
@@ -218,7 +224,11 @@ fn shadow_groups(
             for m in 0..c.orbits {
                 if orbit_is_one_clock(s, c, m) {
                     for k in 2..=c.sats_per_orbit {
-                        join(&mut uf, c.flat(SatId { orbit: m, index: 1 }), c.flat(SatId { orbit: m, index: k }));
+                        join(
+                            &mut uf,
+                            c.flat(SatId { orbit: m, index: 1 }),
+                            c.flat(SatId { orbit: m, index: k }),
+                        );
                     }
                 }
             }
@@ -328,7 +338,12 @@ mod tests {
     #[test]
     fn empty_window_has_no_shadow_and_bad_resolution_is_an_error() {
         let s = Scenario::builtin("single-orbit").unwrap();
-        assert_eq!(shadow(&s, request(Mode::Disconnected, 0.0)).unwrap().covered_cells(), 0);
+        assert_eq!(
+            shadow(&s, request(Mode::Disconnected, 0.0))
+                .unwrap()
+                .covered_cells(),
+            0
+        );
         let mut r = request(Mode::Disconnected, 10.0);
         r.resolution_deg = 0.0;
         assert!(shadow(&s, r).is_err());

@@ -12,7 +12,7 @@ use crate::constellation::{Constellation, SatId, Station};
 use crate::geometry;
 use crate::link::LinkModel;
 use crate::scenario::Scenario;
-use crate::window::{sliding_min, Holdover, Scratch};
+use crate::window::{sliding_min, sliding_min_segments, Holdover, Scratch, Segment};
 
 /// The threshold of an "event", s: a second with pair t_bin below 1 ns (model.md section 5).
 pub const EVENT_THRESHOLD_S: f64 = 1e-9;
@@ -137,12 +137,36 @@ impl DayAnalysis {
                 let model = LinkModel::ground(scenario, c.telescope_m(sat));
                 let (sp0, cp0) = c.phase0_rad(sat).sin_cos();
                 let (sl0, cl0) = st.lon_rad.sin_cos();
-                for (i, o) in out.iter_mut().enumerate() {
+                // A satellite is above a station's horizon only within the Earth-centre angle
+                // acos(R_E / r_sat) of it, and that angle changes by at most (w_s + Omega) per
+                // second; far from it, the steps that cannot be visible are skipped. The result
+                // is identical to evaluating every step.
+                let cos_cap = st.radius_m / c.radius_m;
+                let cap_rad = cos_cap.acos();
+                let rate_rad_per_step = (c.rate_rad_per_s + omega.abs()) * grid.step_s;
+                let norm = st.radius_m * c.radius_m;
+                let mut i = 0;
+                while i < steps {
                     let (sw, cw) = sat_rot[i];
                     let (se, ce) = earth_rot[i];
                     let b = c.state_at_angle(sat.orbit, sp0 * cw + cp0 * sw, cp0 * cw - sp0 * sw);
                     let a = st.state_at_angle(sl0 * ce + cl0 * se, cl0 * ce - sl0 * se);
-                    *o = model.t_bin_s(&a, &b) as f32;
+                    let cos_angle = a.pos_eci_m.dot(&b.pos_eci_m) / norm;
+                    if cos_angle < cos_cap {
+                        let excess = cos_angle.clamp(-1.0, 1.0).acos() - cap_rad;
+                        let more = if rate_rad_per_step > 0.0 {
+                            ((excess * (1.0 - 1e-9) / rate_rad_per_step).ceil() as usize)
+                                .saturating_sub(1)
+                        } else {
+                            steps
+                        };
+                        let end = (i + 1 + more).min(steps);
+                        out[i..end].fill(f32::INFINITY);
+                        i = end;
+                        continue;
+                    }
+                    out[i] = model.t_bin_s(&a, &b) as f32;
+                    i += 1;
                 }
                 progress.add(1);
             });
@@ -322,24 +346,40 @@ impl DayAnalysis {
         (0..c.len())
             .into_par_iter()
             .fold(
-                || (fresh(), Scratch::default(), vec![0f32; used.len() * n]),
-                |(mut acc, mut scratch, mut win), flat| {
+                || (fresh(), Scratch::default()),
+                |(mut acc, mut scratch), flat| {
                     let sat = c.id(flat);
-                    for (i, &s) in used.iter().enumerate() {
-                        let row = self.ground_row(s, sat);
-                        sliding_min(row, back, fwd, &mut win[i * n..(i + 1) * n], &mut scratch);
-                    }
+                    let segs: Vec<Vec<Segment>> = used
+                        .iter()
+                        .map(|&s| {
+                            sliding_min_segments(self.ground_row(s, sat), back, fwd, &mut scratch)
+                        })
+                        .collect();
                     for (o, &(a, b)) in acc.iter_mut().zip(pairs) {
-                        let (ia, ib) = (slot(a), slot(b));
-                        let (x, y) = (&win[ia * n..(ia + 1) * n], &win[ib * n..(ib + 1) * n]);
-                        for ((o, u), v) in o.iter_mut().zip(x).zip(y) {
-                            *o = o.min(u.max(*v));
+                        let (sa, sb) = (&segs[slot(a)], &segs[slot(b)]);
+                        // Both stations must see this satellite: walk the overlaps.
+                        let (mut i, mut j) = (0, 0);
+                        while i < sa.len() && j < sb.len() {
+                            let (x, y) = (&sa[i], &sb[j]);
+                            let (lo, hi) = (x.start.max(y.start), x.end().min(y.end()));
+                            if lo < hi {
+                                let xs = &x.values[lo - x.start..hi - x.start];
+                                let ys = &y.values[lo - y.start..hi - y.start];
+                                for ((o, u), v) in o[lo..hi].iter_mut().zip(xs).zip(ys) {
+                                    *o = o.min(u.max(*v));
+                                }
+                            }
+                            if x.end() <= y.end() {
+                                i += 1;
+                            } else {
+                                j += 1;
+                            }
                         }
                     }
-                    (acc, scratch, win)
+                    (acc, scratch)
                 },
             )
-            .map(|(acc, _, _)| acc)
+            .map(|(acc, _)| acc)
             .reduce(fresh, |mut x, y| {
                 for (a, b) in x.iter_mut().zip(y) {
                     for (u, v) in a.iter_mut().zip(b) {
@@ -408,7 +448,7 @@ impl DayAnalysis {
                 .collect();
             let mut raw = vec![f32::INFINITY; n];
             let mut best_count = vec![0usize; c.sats_per_orbit];
-            for t in 0..n {
+            for (t, r) in raw.iter_mut().enumerate() {
                 let mut best = (f32::INFINITY, None);
                 for (j, &i) in links.iter().enumerate() {
                     let v = self.isl_row(i)[t];
@@ -416,7 +456,7 @@ impl DayAnalysis {
                         best = (v, Some(j));
                     }
                 }
-                raw[t] = best.0;
+                *r = best.0;
                 if let (true, Some(j)) = (best.0 < thr, best.1) {
                     best_count[j] += 1;
                 }
@@ -545,7 +585,15 @@ pub(crate) fn orbit_is_one_clock(s: &Scenario, c: &Constellation, m: usize) -> b
     n == 1
         || (1..=n).all(|k| {
             let a = c.state(SatId { orbit: m, index: k }, 0.0).pos_eci_m;
-            let b = c.state(SatId { orbit: m, index: k % n + 1 }, 0.0).pos_eci_m;
+            let b = c
+                .state(
+                    SatId {
+                        orbit: m,
+                        index: k % n + 1,
+                    },
+                    0.0,
+                )
+                .pos_eci_m;
             geometry::sat_visible(&a, &b, clearance)
         })
 }
@@ -555,7 +603,16 @@ pub(crate) fn inter_orbit_links(s: &Scenario, c: &Constellation) -> Vec<InterOrb
     let mut out = Vec::new();
     let mut add = |ma: usize, mb: usize, seam: bool| {
         for k in 1..=c.sats_per_orbit {
-            let (x, y) = (SatId { orbit: ma, index: k }, SatId { orbit: mb, index: k });
+            let (x, y) = (
+                SatId {
+                    orbit: ma,
+                    index: k,
+                },
+                SatId {
+                    orbit: mb,
+                    index: k,
+                },
+            );
             let (a, b) = if x <= y { (x, y) } else { (y, x) };
             out.push(InterOrbitLink { a, b, seam });
         }
@@ -688,7 +745,10 @@ mod tests {
     fn short_day(name: &str, duration_s: f64, cities: &[&str]) -> DayAnalysis {
         let mut s = Scenario::builtin(name).unwrap();
         s.time.duration_s = duration_s;
-        let stations = cities.iter().map(|c| Station::parse(c, &s).unwrap()).collect();
+        let stations = cities
+            .iter()
+            .map(|c| Station::parse(c, &s).unwrap())
+            .collect();
         DayAnalysis::compute(&s, stations, &())
     }
 
@@ -741,8 +801,9 @@ mod tests {
             }
             let mut e_intra = vec![f32::INFINITY; n];
             for m in 0..c.orbits {
-                let sats: Vec<SatId> =
-                    (1..=c.sats_per_orbit).map(|k| SatId { orbit: m, index: k }).collect();
+                let sats: Vec<SatId> = (1..=c.sats_per_orbit)
+                    .map(|k| SatId { orbit: m, index: k })
+                    .collect();
                 let (x, y) = (best(a, &sats), best(b, &sats));
                 for t in 0..n {
                     e_intra[t] = e_intra[t].min(x[t].max(y[t]));
@@ -772,6 +833,10 @@ mod tests {
             assert!((4.0..=5.0).contains(&spacing), "{:?}", e);
             assert!(e.synced_fraction_pct > 99.0, "{:?}", e);
         }
-        assert!(r.all_orbits_synced_pct > 99.0, "{}", r.all_orbits_synced_pct);
+        assert!(
+            r.all_orbits_synced_pct > 99.0,
+            "{}",
+            r.all_orbits_synced_pct
+        );
     }
 }

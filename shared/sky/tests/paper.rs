@@ -2,11 +2,16 @@
 //! reproduced from the model within model.md's tolerances: precision +-0.1, gap +-10 min,
 //! fraction +-2 points.
 
-use skyclock_sky::{figures_of_merit, DayAnalysis, Figures, Holdover, Mode, Scenario, Station, WindowKind};
+use skyclock_sky::{
+    figures_of_merit, DayAnalysis, Figures, Holdover, Mode, Scenario, Station, WindowKind,
+};
 
 fn day(scenario: &str, cities: &[&str]) -> DayAnalysis {
     let s = Scenario::builtin(scenario).unwrap();
-    let st = cities.iter().map(|c| Station::parse(c, &s).unwrap()).collect();
+    let st = cities
+        .iter()
+        .map(|c| Station::parse(c, &s).unwrap())
+        .collect();
     DayAnalysis::compute(&s, st, &())
 }
 
@@ -23,9 +28,15 @@ fn assert_cell(f: &Figures, precision: Option<f64>, gap_min: f64, fraction_pct: 
         assert!((got - p).abs() <= 0.1, "precision {got} vs {p}: {f:?}");
     }
     let gap = f.largest_gap_min.unwrap();
-    assert!((gap - gap_min).abs() <= 10.0, "gap {gap} vs {gap_min}: {f:?}");
+    assert!(
+        (gap - gap_min).abs() <= 10.0,
+        "gap {gap} vs {gap_min}: {f:?}"
+    );
     let frac = f.connected_fraction_pct.unwrap();
-    assert!((frac - fraction_pct).abs() <= 2.0, "fraction {frac} vs {fraction_pct}: {f:?}");
+    assert!(
+        (frac - fraction_pct).abs() <= 2.0,
+        "fraction {frac} vs {fraction_pct}: {f:?}"
+    );
 }
 
 #[test]
@@ -40,16 +51,32 @@ fn table_1_single_orbit_new_york_montreal() {
         (10.0, (11.07, 486.0, 33.0), (11.17, 486.0, 33.0)),
     ];
     for (tau, disc, intra) in rows {
-        assert_cell(&fom(&d, tau, Mode::Disconnected, (0, 1)), Some(disc.0), disc.1, disc.2);
-        assert_cell(&fom(&d, tau, Mode::IntraOrbit, (0, 1)), Some(intra.0), intra.1, intra.2);
+        assert_cell(
+            &fom(&d, tau, Mode::Disconnected, (0, 1)),
+            Some(disc.0),
+            disc.1,
+            disc.2,
+        );
+        assert_cell(
+            &fom(&d, tau, Mode::IntraOrbit, (0, 1)),
+            Some(intra.0),
+            intra.1,
+            intra.2,
+        );
     }
 }
 
 #[test]
 fn table_2_five_orbits() {
-    let d = day("master-clock", &["New York", "Salt Lake City", "Madrid", "Beijing"]);
+    let d = day(
+        "master-clock",
+        &["New York", "Salt Lake City", "Madrid", "Beijing"],
+    );
     assert_cell(&fom(&d, 10.0, Mode::IntraOrbit, (0, 1)), None, 65.0, 60.0);
-    assert!(!fom(&d, 10.0, Mode::IntraOrbit, (0, 2)).visible, "New York - Madrid is invis");
+    assert!(
+        !fom(&d, 10.0, Mode::IntraOrbit, (0, 2)).visible,
+        "New York - Madrid is invis"
+    );
     assert_cell(&fom(&d, 10.0, Mode::IntraOrbit, (0, 3)), None, 0.0, 100.0);
     for pair in [(0, 1), (0, 2), (0, 3)] {
         assert_cell(&fom(&d, 10.0, Mode::MasterClock, pair), None, 0.0, 100.0);
@@ -58,14 +85,31 @@ fn table_2_five_orbits() {
 
 #[test]
 fn six_cities_sync_all_day_in_the_master_clock() {
-    let cities = ["Seattle", "London", "Rio Grande", "New Delhi", "Cape Town", "Sydney"];
+    let cities = [
+        "Seattle",
+        "London",
+        "Rio Grande",
+        "New Delhi",
+        "Cape Town",
+        "Sydney",
+    ];
     let d = day("master-clock", &cities);
-    let pairs: Vec<(usize, usize)> = (0..6).flat_map(|i| (i + 1..6).map(move |j| (i, j))).collect();
+    let pairs: Vec<(usize, usize)> = (0..6)
+        .flat_map(|i| (i + 1..6).map(move |j| (i, j)))
+        .collect();
     let h = Holdover::new(600.0, WindowKind::Centered).unwrap();
-    for (pair, tr) in pairs.iter().zip(d.pair_traces(h, Mode::MasterClock, &pairs, &())) {
+    for (pair, tr) in pairs
+        .iter()
+        .zip(d.pair_traces(h, Mode::MasterClock, &pairs, &()))
+    {
         let f = figures_of_merit(&tr, 1.0);
         let frac = f.connected_fraction_pct.unwrap_or(0.0);
-        assert!(frac >= 98.0, "{} - {}: {f:?}", cities[pair.0], cities[pair.1]);
+        assert!(
+            frac >= 98.0,
+            "{} - {}: {f:?}",
+            cities[pair.0],
+            cities[pair.1]
+        );
     }
 }
 

@@ -1,0 +1,27 @@
+# Shared helpers of skyclock's scripts. Source it: `. "$(dirname "$0")/lib.sh"`.
+set -euo pipefail
+
+# The repository root, whatever the caller's working directory.
+SKYCLOCK_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+export SKYCLOCK_ROOT
+# One target directory for every script, test and bench, so nothing is built twice.
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$SKYCLOCK_ROOT/target}"
+
+say() { printf '==> %s\n' "$*" >&2; }
+
+# Checks that the Rust toolchain is there; a fresh machine has it and nothing else is needed.
+need_toolchain() {
+  if ! command -v cargo >/dev/null 2>&1; then
+    echo "error: cargo not found; install the Rust toolchain (https://rustup.rs) first" >&2
+    exit 1
+  fi
+}
+
+# Builds the release binaries the scripts run.
+build_release() {
+  need_toolchain
+  say "building release binaries (cargo build --release --locked)"
+  (cd "$SKYCLOCK_ROOT" && cargo build --release --locked -p skyclock)
+}
+
+SKYCLOCK_BIN="$CARGO_TARGET_DIR/release/skyclock"

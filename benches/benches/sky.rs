@@ -14,6 +14,14 @@ fn full_day(c: &mut Criterion) {
     g.bench_function("master_clock_full_day", |b| {
         b.iter(|| black_box(master_clock_full_day(&scenario, tau)))
     });
+    // The same workload on one core, in the same run, for the parallel speed-up.
+    let one_core = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("one-thread pool");
+    g.bench_function("master_clock_full_day_one_core", |b| {
+        b.iter(|| one_core.install(|| black_box(master_clock_full_day(&scenario, tau))))
+    });
     let stations = Station::from_scenario(&scenario);
     g.bench_function("links_13_stations_50_sats_86400_steps", |b| {
         b.iter(|| black_box(DayAnalysis::compute(&scenario, stations.clone(), &())))

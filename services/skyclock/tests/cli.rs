@@ -30,7 +30,11 @@ fn skyclock(args: &[&str]) -> Output {
 
 fn json(args: &[&str]) -> serde_json::Value {
     let out = skyclock(args);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).expect("JSON on stdout")
 }
 
@@ -44,31 +48,71 @@ fn temp_dir(name: &str) -> PathBuf {
 #[test]
 fn fom_json_reproduces_the_paper_and_spells_the_catalogue() {
     let v = json(&[
-        "fom", "--scenario", "single-orbit", "--pair", "new-york", "--pair", "MONTREAL",
-        "--holdover-min", "10", "--mode", "intra-orbit", "--format", "json",
+        "fom",
+        "--scenario",
+        "single-orbit",
+        "--pair",
+        "new-york",
+        "--pair",
+        "MONTREAL",
+        "--holdover-min",
+        "10",
+        "--mode",
+        "intra-orbit",
+        "--format",
+        "json",
     ]);
     assert_eq!(v["pair"], serde_json::json!(["New York", "Montreal"]));
     assert_eq!(v["mode"], "intra-orbit");
     assert_eq!(v["holdover_min"].as_f64(), Some(10.0));
     assert_eq!(v["visible"], true);
     // model.md section 6: 11.17 / 486 / 33.
-    assert!((v["avg_precision"].as_f64().unwrap() - 11.17).abs() <= 0.1, "{v}");
-    assert!((v["largest_gap_min"].as_f64().unwrap() - 486.0).abs() <= 10.0, "{v}");
-    assert!((v["connected_fraction_pct"].as_f64().unwrap() - 33.0).abs() <= 2.0, "{v}");
+    assert!(
+        (v["avg_precision"].as_f64().unwrap() - 11.17).abs() <= 0.1,
+        "{v}"
+    );
+    assert!(
+        (v["largest_gap_min"].as_f64().unwrap() - 486.0).abs() <= 10.0,
+        "{v}"
+    );
+    assert!(
+        (v["connected_fraction_pct"].as_f64().unwrap() - 33.0).abs() <= 2.0,
+        "{v}"
+    );
 }
 
 #[test]
 fn fom_json_nulls_for_invis_and_for_tau_zero() {
     let v = json(&[
-        "fom", "--scenario", "master-clock", "--pair", "New York", "--pair", "Madrid",
-        "--holdover-min", "10", "--mode", "intra-orbit", "--format", "json",
+        "fom",
+        "--scenario",
+        "master-clock",
+        "--pair",
+        "New York",
+        "--pair",
+        "Madrid",
+        "--holdover-min",
+        "10",
+        "--mode",
+        "intra-orbit",
+        "--format",
+        "json",
     ]);
     assert_eq!(v["visible"], false);
     assert!(v["avg_precision"].is_null() && v["largest_gap_min"].is_null());
     assert!(v["connected_fraction_pct"].is_null());
     let v = json(&[
-        "fom", "--pair", "New York", "--pair", "Montreal", "--holdover-min", "0",
-        "--mode", "disconnected", "--format", "json",
+        "fom",
+        "--pair",
+        "New York",
+        "--pair",
+        "Montreal",
+        "--holdover-min",
+        "0",
+        "--mode",
+        "disconnected",
+        "--format",
+        "json",
     ]);
     assert_eq!(v["visible"], false);
 }
@@ -76,10 +120,23 @@ fn fom_json_nulls_for_invis_and_for_tau_zero() {
 #[test]
 fn fom_accepts_coordinates_and_lists_all_pairs() {
     let v = json(&[
-        "fom", "--pair", "40.7128,-74.0060", "--pair", "Montreal", "--format", "json",
+        "fom",
+        "--pair",
+        "40.7128,-74.0060",
+        "--pair",
+        "Montreal",
+        "--format",
+        "json",
     ]);
     assert_eq!(v["visible"], true);
-    let arr = json(&["fom", "--scenario", "single-orbit", "--all-pairs", "--format", "json"]);
+    let arr = json(&[
+        "fom",
+        "--scenario",
+        "single-orbit",
+        "--all-pairs",
+        "--format",
+        "json",
+    ]);
     assert_eq!(arr.as_array().unwrap().len(), 78);
 }
 
@@ -89,16 +146,33 @@ fn bad_scenario_file_names_field_value_and_range() {
     let path = d.join("bad.toml");
     std::fs::write(&path, "[constellation]\nsats_per_orbit = 0\n").unwrap();
     let out = skyclock(&[
-        "fom", "--scenario", path.to_str().unwrap(), "--pair", "New York", "--pair", "Montreal",
+        "fom",
+        "--scenario",
+        path.to_str().unwrap(),
+        "--pair",
+        "New York",
+        "--pair",
+        "Montreal",
     ]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("constellation.sats_per_orbit") && err.contains("1 to 1000"), "{err}");
+    assert!(
+        err.contains("constellation.sats_per_orbit") && err.contains("1 to 1000"),
+        "{err}"
+    );
     assert!(err.contains("bad.toml"), "{err}");
     let out = skyclock(&["fom", "--pair", "Atlantis", "--pair", "Montreal"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("Atlantis"));
-    let out = skyclock(&["fom", "--scenario", "no-such-scenario", "--pair", "A", "--pair", "B"]);
+    let out = skyclock(&[
+        "fom",
+        "--scenario",
+        "no-such-scenario",
+        "--pair",
+        "A",
+        "--pair",
+        "B",
+    ]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("built-ins: single-orbit"));
 }
 
@@ -106,19 +180,42 @@ fn bad_scenario_file_names_field_value_and_range() {
 fn trace_writes_csv_and_png() {
     let d = temp_dir("trace");
     let out = skyclock(&[
-        "trace", "--pair", "New York", "--pair", "Montreal", "--holdover-min", "5",
-        "--mode", "disconnected", "--mode", "intra-orbit", "--out-dir", d.to_str().unwrap(),
+        "trace",
+        "--pair",
+        "New York",
+        "--pair",
+        "Montreal",
+        "--holdover-min",
+        "5",
+        "--mode",
+        "disconnected",
+        "--mode",
+        "intra-orbit",
+        "--out-dir",
+        d.to_str().unwrap(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let csv = std::fs::read_to_string(d.join("trace-new-york-montreal.csv")).unwrap();
     let mut lines = csv.lines();
-    assert_eq!(lines.next(), Some("time_s,precision_disconnected,precision_intra_orbit"));
+    assert_eq!(
+        lines.next(),
+        Some("time_s,precision_disconnected,precision_intra_orbit")
+    );
     let rows: Vec<&str> = lines.collect();
     assert_eq!(rows.len(), 86_400);
     // The share of rows with P > 9 is the connected fraction (model.md: 18 % at tau = 5 min).
     let sub_ns = rows
         .iter()
-        .filter(|r| r.split(',').nth(2).and_then(|p| p.parse::<f64>().ok()).is_some_and(|p| p > 9.0))
+        .filter(|r| {
+            r.split(',')
+                .nth(2)
+                .and_then(|p| p.parse::<f64>().ok())
+                .is_some_and(|p| p > 9.0)
+        })
         .count();
     let pct = 100.0 * sub_ns as f64 / 86_400.0;
     assert!((pct - 18.0).abs() <= 2.0, "{pct}");
@@ -130,15 +227,33 @@ fn trace_writes_csv_and_png() {
 fn shadow_writes_grid_and_map() {
     let d = temp_dir("shadow");
     let out = skyclock(&[
-        "shadow", "--scenario", "single-orbit", "--at-s", "0", "--holdover-min", "2",
-        "--mode", "disconnected", "--resolution-deg", "5", "--out-dir", d.to_str().unwrap(),
+        "shadow",
+        "--scenario",
+        "single-orbit",
+        "--at-s",
+        "0",
+        "--holdover-min",
+        "2",
+        "--mode",
+        "disconnected",
+        "--resolution-deg",
+        "5",
+        "--out-dir",
+        d.to_str().unwrap(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let csv = std::fs::read_to_string(d.join("shadow-single-orbit-0s.csv")).unwrap();
     let rows: Vec<&str> = csv.lines().skip(1).collect();
     assert_eq!(rows.len(), 36 * 72);
     // Some cells are in a satellite's shadow, most of the Earth is not (one orbit, 2 min).
-    let covered = rows.iter().filter(|r| !r.split(',').nth(4).unwrap().is_empty()).count();
+    let covered = rows
+        .iter()
+        .filter(|r| !r.split(',').nth(4).unwrap().is_empty())
+        .count();
     assert!(covered > 0 && covered < rows.len() / 2, "{covered}");
     let png = std::fs::read(d.join("shadow-single-orbit-0s.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
@@ -148,7 +263,14 @@ fn shadow_writes_grid_and_map() {
 fn paper_reproduces_every_reference() {
     let out = skyclock(&["paper"]);
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{text}\n{}", String::from_utf8_lossy(&out.stderr));
-    assert!(text.contains("Every reference value is reproduced"), "{text}");
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains("Every reference value is reproduced"),
+        "{text}"
+    );
     assert!(!text.contains("DIFFERS"), "{text}");
 }

@@ -1,10 +1,10 @@
-//! Correlation core benches: acquisition on issue 3's workload (12 s, target 5e5 /s with 1%
-//! paired, reference 7e3 /s, 100 ps jitter) and tracking throughput in timestamps/s.
+//! Correlation core bench: acquisition on issue 3's workload (12 s, target 5e5 /s with 1%
+//! paired, reference 7e3 /s, 100 ps jitter).
 
-use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
+use criterion::{criterion_group, criterion_main, Criterion};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use skyclock_correlate::{acquire, AcquireParams, Channel, Correlator, CorrelatorParams, LinkTags};
+use skyclock_correlate::{acquire, AcquireParams, LinkTags};
 
 struct Streams([Vec<u64>; 4]);
 
@@ -83,53 +83,5 @@ fn bench_acquisition(c: &mut Criterion) {
     g.finish();
 }
 
-fn bench_tracking(c: &mut Criterion) {
-    // Default link workload rates: 5e6 /s detected locally plus 1e5 background, 5e4 /s remote.
-    let s = link(2, 2.2, 5e4, 5.05e6, 1e3, 350.0, 1.2e6, 1e-9);
-    let params = CorrelatorParams {
-        grid_origin_ps: 1_000_000_000_000,
-        ..CorrelatorParams::default()
-    };
-    let split = 1_000_000_000_000 + 1_000_000_000_000 + 300_000_000_000;
-    let mut locked = Correlator::new(params).unwrap();
-    let cut = |v: &Vec<u64>, lo: u64, hi: u64| {
-        v[v.partition_point(|&t| t < lo)..v.partition_point(|&t| t < hi)].to_vec()
-    };
-    for (i, ch) in Channel::ALL.iter().enumerate() {
-        locked.push(*ch, &cut(&s.0[i], 0, split), split).unwrap();
-    }
-    while locked.poll().is_some() {}
-    let batches: Vec<[Vec<u64>; 4]> = (0..8)
-        .map(|k| {
-            let (lo, hi) = (
-                split + k * 100_000_000_000,
-                split + (k + 1) * 100_000_000_000,
-            );
-            std::array::from_fn(|i| cut(&s.0[i], lo, hi))
-        })
-        .collect();
-    let n: usize = batches.iter().flatten().map(Vec::len).sum();
-    let mut g = c.benchmark_group("correlate");
-    g.throughput(Throughput::Elements(n as u64));
-    g.bench_function("track_default_workload", |b| {
-        b.iter_batched(
-            || locked.clone(),
-            |mut c| {
-                for (k, batch) in batches.iter().enumerate() {
-                    let end = split + (k as u64 + 1) * 100_000_000_000;
-                    for (i, ch) in Channel::ALL.iter().enumerate() {
-                        c.push(*ch, &batch[i], end).unwrap();
-                    }
-                    while let Some(e) = c.poll() {
-                        assert_eq!(e.status, skyclock_correlate::Status::Locked, "{e:?}");
-                    }
-                }
-            },
-            BatchSize::LargeInput,
-        )
-    });
-    g.finish();
-}
-
-criterion_group!(benches, bench_acquisition, bench_tracking);
+criterion_group!(benches, bench_acquisition);
 criterion_main!(benches);

@@ -153,8 +153,8 @@ mod tests {
     #[test]
     fn ground_visibility_ends_at_the_shadow_angle() {
         let re = 6_371_000.0;
-        let r = re + 500_000.0;
-        let limit = (re / r as f64).acos();
+        let r: f64 = re + 500_000.0;
+        let limit = (re / r).acos();
         assert!((limit.to_degrees() - 21.993).abs() < 0.001);
         let gs = Vector3::new(re, 0.0, 0.0);
         let at = |ang: f64| Vector3::new(r * ang.cos(), 0.0, r * ang.sin());

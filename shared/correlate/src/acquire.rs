@@ -1,0 +1,876 @@
+//! Acquisition with no prior: find both peaks and their drifts from the timestamps alone.
+//!
+//! Per direction (model.md section 1):
+//! 1. **Coarse, FFT.** B's tags in a short window mid-span and A's tags in that window widened by the
+//!    offset range are binned and folded modulo a period of at least twice the offset range,
+//!    and cross-correlated with a real FFT. The peaks move at `v_rad/c +- y`, so the window is
+//!    searched under a few drift hypotheses, spaced so that the residual smear stays within
+//!    half a bin; B's tags are compensated (`s' = s -+ r (s - s0)`), A's never. When no peak
+//!    stands out, the window doubles (and with it the number of hypotheses).
+//! 2. **Fine, coincidence lists.** Around the coarse peak the candidate pairs are few, so a
+//!    joint (offset, drift) histogram search on the list narrows the peak by 16 per step, and a
+//!    trimmed least-squares line takes over at the jitter scale.
+//! 3. **Whole span.** The window doubles around itself until it covers the span, each time
+//!    refitting the line inside a band set by the current uncertainty.
+//!
+//! fpfind (S-Fifteen) estimates drift from two FFT windows and refines by re-binning; here the
+//! drift comes from a line fit to every coincidence of the span, which is the efficient
+//! estimator, and the fine stages never fold the background in.
+
+use crate::coinc::{scan, trimmed_fit, Direction, LineFit, PeakLine};
+use crate::error::{check_range, check_sorted, Channel, CorrelateError};
+use crate::estimate::{LinkSolution, PeakMeasure, Reason, SPEED_OF_LIGHT_MPS};
+use crate::fft::{peak_stats, Folder, PeakStats};
+use crate::ChannelDelays;
+
+/// The four timestamp streams of a link, each sorted, in ps on its party's clock.
+#[derive(Clone, Copy, Debug)]
+pub struct LinkTags<'a> {
+    /// A's local detector, on A's clock.
+    pub a_local_ps: &'a [u64],
+    /// A's remote detector, on A's clock.
+    pub a_remote_ps: &'a [u64],
+    /// B's local detector, on B's clock.
+    pub b_local_ps: &'a [u64],
+    /// B's remote detector, on B's clock.
+    pub b_remote_ps: &'a [u64],
+}
+
+impl LinkTags<'_> {
+    /// Checks that every channel is non-empty, sorted and within range.
+    pub fn validate(&self) -> Result<(), CorrelateError> {
+        for (channel, tags) in [
+            (Channel::ALocal, self.a_local_ps),
+            (Channel::ARemote, self.a_remote_ps),
+            (Channel::BLocal, self.b_local_ps),
+            (Channel::BRemote, self.b_remote_ps),
+        ] {
+            if tags.is_empty() {
+                return Err(CorrelateError::EmptyStream { channel });
+            }
+            check_sorted(channel, tags)?;
+        }
+        Ok(())
+    }
+
+    /// The (remote, local) pair of streams that [`scan`] walks for `dir`, and B's stream.
+    fn for_direction(&self, dir: Direction) -> (&[u64], &[u64]) {
+        match dir {
+            Direction::AB => (self.b_remote_ps, self.a_local_ps),
+            Direction::BA => (self.a_remote_ps, self.b_local_ps),
+        }
+    }
+}
+
+/// Tunables of acquisition. Every field has a documented default ([`Default`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct AcquireParams {
+    /// Half-width of the searched offset range for `T_AB` and `T_BA`, in ps.
+    /// Default 1e11 (100 ms). Allowed (0, 1e12].
+    pub offset_range_ps: f64,
+    /// Half-width of the searched peak drift `dT/ds` around `v_pred/c` (or 0 without a
+    /// prediction). Default 30e-6, which covers LEO range rates up to 7.1 km/s plus clocks.
+    /// Allowed [0, 1e-3].
+    pub drift_range: f64,
+    /// log2 of the coarse FFT length. The coarse bin is the smallest power of two ps with
+    /// `bins * bin >= 2 * offset_range`. Default 18. Allowed 10..=24.
+    pub fft_log2: u32,
+    /// Significance a coarse peak must reach to be accepted. Default 6. Allowed (0, 1e6].
+    pub min_significance: f64,
+    /// A runner-up peak (outside the best's neighbourhood) at or above this fraction of the
+    /// best's significance makes the result ambiguous. Default 0.8. Allowed (0, 1].
+    pub ambiguity_ratio: f64,
+    /// How many times the coarse bin and window may double together when no peak stands
+    /// out (the drift hypotheses per window stay the same). Default 12. Allowed 0..=20.
+    pub max_doublings: u32,
+    /// Fewest tags a channel must have in the coarse window. Default 10. Allowed >= 1.
+    pub min_events: u64,
+    /// Fewest coincidences the refined peak must have. Default 10. Allowed >= 3.
+    pub min_coincidences: u64,
+    /// Largest acceptable RMS width of the refined peak, in ps. Default 5000.
+    /// Allowed (0, 1e9].
+    pub max_peak_rms_ps: f64,
+    /// The list search stops narrowing at this bin, and a trimmed line fit takes over, in ps.
+    /// Default 256. Allowed [1, 1e6].
+    pub list_min_bin_ps: f64,
+    /// The final resolution (time-tagger resolution); the fit band never shrinks below 4 of
+    /// these, in ps. Default 1. Allowed (0, 1e6].
+    pub resolution_ps: f64,
+}
+
+impl Default for AcquireParams {
+    fn default() -> Self {
+        AcquireParams {
+            offset_range_ps: 1e11,
+            drift_range: 30e-6,
+            fft_log2: 18,
+            min_significance: 6.0,
+            ambiguity_ratio: 0.8,
+            max_doublings: 12,
+            min_events: 10,
+            min_coincidences: 10,
+            max_peak_rms_ps: 5000.0,
+            list_min_bin_ps: 256.0,
+            resolution_ps: 1.0,
+        }
+    }
+}
+
+impl AcquireParams {
+    /// Checks every field against its allowed range.
+    pub fn validate(&self) -> Result<(), CorrelateError> {
+        check_range(
+            "offset_range_ps",
+            self.offset_range_ps,
+            1.0,
+            1e12,
+            "(0, 1e12]",
+        )?;
+        check_range("drift_range", self.drift_range, 0.0, 1e-3, "[0, 1e-3]")?;
+        check_range("fft_log2", self.fft_log2 as f64, 10.0, 24.0, "10..=24")?;
+        check_range(
+            "min_significance",
+            self.min_significance,
+            1e-9,
+            1e6,
+            "(0, 1e6]",
+        )?;
+        check_range("ambiguity_ratio", self.ambiguity_ratio, 1e-9, 1.0, "(0, 1]")?;
+        check_range(
+            "max_doublings",
+            self.max_doublings as f64,
+            0.0,
+            16.0,
+            "0..=16",
+        )?;
+        check_range("min_events", self.min_events as f64, 1.0, 1e15, ">= 1")?;
+        check_range(
+            "min_coincidences",
+            self.min_coincidences as f64,
+            3.0,
+            1e15,
+            ">= 3",
+        )?;
+        check_range(
+            "max_peak_rms_ps",
+            self.max_peak_rms_ps,
+            1e-9,
+            1e9,
+            "(0, 1e9]",
+        )?;
+        check_range(
+            "list_min_bin_ps",
+            self.list_min_bin_ps,
+            1.0,
+            1e6,
+            "[1, 1e6]",
+        )?;
+        check_range("resolution_ps", self.resolution_ps, 1e-9, 1e6, "(0, 1e6]")?;
+        Ok(())
+    }
+
+    /// The coarse bin width, in ps.
+    pub(crate) fn coarse_bin_ps(&self) -> i64 {
+        let need = (2.0 * self.offset_range_ps / (1u64 << self.fft_log2) as f64).ceil() as u64;
+        need.max(1).next_power_of_two() as i64
+    }
+}
+
+/// One refined peak.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PeakFit {
+    /// The peak's line on B's clock, referred to the span's centre.
+    pub line: PeakLine,
+    /// Standard error of the peak position at the reference time, in ps.
+    pub sigma_ps: f64,
+    /// Standard error of the drift.
+    pub drift_sigma: f64,
+    /// RMS width of the peak (the pairs' combined jitter, as measured), in ps.
+    pub rms_ps: f64,
+    /// Coincidences inside the fit band.
+    pub coincidences: u64,
+    /// Accidentals estimated inside the fit band, from side bands.
+    pub accidentals: f64,
+    /// Half-width of the fit band, in ps.
+    pub band_ps: f64,
+    /// Significance of the coarse FFT peak that started the refinement.
+    pub coarse_significance: f64,
+    /// Significance of the refined peak: (coincidences - accidentals) / sqrt(max(accidentals, 1)).
+    pub significance: f64,
+}
+
+impl PeakFit {
+    /// The peak as a [`PeakMeasure`] at its line's reference time.
+    pub fn measure(&self) -> PeakMeasure {
+        PeakMeasure {
+            offset_ps: self.line.offset_ps,
+            sigma_ps: self.sigma_ps,
+            drift: self.line.drift,
+        }
+    }
+}
+
+/// Both peaks of a link, referred to the same B time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Lock {
+    /// The `c_AB` peak (`T_AB`).
+    pub ab: PeakFit,
+    /// The `c_BA` peak (`T_BA`).
+    pub ba: PeakFit,
+}
+
+impl Lock {
+    /// The link solution at the lock's reference time (model.md section 1).
+    pub fn solution(&self, nonreciprocity_ps: f64, delays: &ChannelDelays) -> LinkSolution {
+        LinkSolution::from_peaks(
+            &self.ab.measure(),
+            &self.ba.measure(),
+            nonreciprocity_ps,
+            delays,
+        )
+    }
+}
+
+/// The result of an acquisition attempt on valid input.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum AcquireOutcome {
+    /// Both peaks were found and refined.
+    Locked(Lock),
+    /// A peak could not be found; the correlator says why instead of guessing.
+    Failed {
+        /// Why.
+        reason: Reason,
+        /// The direction that failed first.
+        direction: Direction,
+        /// The best coarse significance seen in that direction (0 if none was computed).
+        significance: f64,
+    },
+}
+
+/// Finds `T_AB` and `T_BA`, with drifts, over the B-time span `[start_ps, end_ps)`.
+///
+/// A's channels should cover the span widened by `params.offset_range_ps` on both sides. A
+/// predicted range rate (m/s), when given, centres the drift search on `v/c`.
+///
+/// Errors are for bad input only (unsorted or empty streams, bad parameters, an empty span);
+/// a statistical failure is an [`AcquireOutcome::Failed`] with its [`Reason`].
+pub fn acquire(
+    tags: &LinkTags<'_>,
+    start_ps: u64,
+    end_ps: u64,
+    range_rate_mps: Option<f64>,
+    params: &AcquireParams,
+) -> Result<AcquireOutcome, CorrelateError> {
+    params.validate()?;
+    tags.validate()?;
+    if end_ps <= start_ps || end_ps > i64::MAX as u64 {
+        return Err(CorrelateError::InvalidParameter {
+            name: "span",
+            value: end_ps as f64 - start_ps as f64,
+            allowed: "end_ps > start_ps, both below 2^63",
+        });
+    }
+    let drift_centre = match range_rate_mps {
+        Some(v) => {
+            check_range("range_rate_mps", v, -1e6, 1e6, "|v| <= 1e6 m/s")?;
+            v / SPEED_OF_LIGHT_MPS
+        }
+        None => 0.0,
+    };
+    let span = (start_ps as i64, end_ps as i64);
+    let fail = |dir, (reason, significance): Failure| AcquireOutcome::Failed {
+        reason,
+        direction: dir,
+        significance,
+    };
+    let ab = match acquire_direction(tags, Direction::AB, span, drift_centre, params) {
+        Ok(fit) => fit,
+        Err(f) => return Ok(fail(Direction::AB, f)),
+    };
+    let ba = match acquire_direction(tags, Direction::BA, span, drift_centre, params) {
+        Ok(fit) => fit,
+        Err(f) => return Ok(fail(Direction::BA, f)),
+    };
+    Ok(AcquireOutcome::Locked(Lock { ab, ba }))
+}
+
+/// Band half-widths, in units of the peak RMS, of the fit, and of the side bands that measure
+/// accidentals (`(FIT, SIDE]`).
+const FIT_BAND_SIGMAS: f64 = 4.0;
+const SIDE_BAND_SIGMAS: f64 = 12.0;
+/// Each list-search step narrows the bin by this factor.
+const LIST_NARROWING: f64 = 16.0;
+
+type Failure = (Reason, f64);
+
+/// Coarse result: a line whose offset is known to about a bin, and the bin.
+struct Coarse {
+    line: PeakLine,
+    window: (i64, i64),
+    bin_ps: i64,
+    drift_step: f64,
+    significance: f64,
+}
+
+pub(crate) fn slice_in(tags: &[u64], lo: i64, hi: i64) -> &[u64] {
+    let lo = lo.max(0) as u64;
+    let hi = hi.max(0) as u64;
+    &tags[tags.partition_point(|&t| t < lo)..tags.partition_point(|&t| t < hi)]
+}
+
+fn coarse(
+    tags: &LinkTags<'_>,
+    dir: Direction,
+    span: (i64, i64),
+    drift_centre: f64,
+    p: &AcquireParams,
+) -> Result<Coarse, Failure> {
+    let bin0 = p.coarse_bin_ps();
+    let n = 1usize << p.fft_log2;
+    let mut folder = Folder::new(n, bin0);
+    let range = p.offset_range_ps.ceil() as i64;
+    let span_len = span.1 - span.0;
+    let base_window = if p.drift_range > 0.0 {
+        (bin0 as f64 / p.drift_range) as i64
+    } else {
+        span_len >> p.max_doublings
+    };
+    let (b_tags, a_tags) = match dir {
+        Direction::AB => (tags.b_remote_ps, tags.a_local_ps),
+        Direction::BA => (tags.b_local_ps, tags.a_remote_ps),
+    };
+    let mut last: Failure = (Reason::TooFewEvents, 0.0);
+    for level in 0..=p.max_doublings {
+        let bin = bin0 << level;
+        folder.set_bin_ps(bin);
+        let max_lag_bins = range / bin + 1;
+        let tw = (base_window.max(1) << level).min(span_len);
+        // The window sits mid-span, so that A's widened window is filled with data and the
+        // correlation's background is flat over the searched lags.
+        let w0 = span.0 + (span_len - tw) / 2;
+        let s0 = w0 + tw / 2;
+        let b_win = slice_in(b_tags, w0, w0 + tw);
+        let a_win = slice_in(a_tags, w0 - range - bin, w0 + tw + range + bin);
+        if (b_win.len() as u64) < p.min_events || (a_win.len() as u64) < p.min_events {
+            last = (Reason::TooFewEvents, 0.0);
+        } else {
+            let hyps = if p.drift_range > 0.0 {
+                (2.0 * p.drift_range * tw as f64 / bin as f64).ceil() as usize + 1
+            } else {
+                1
+            };
+            let step = if hyps > 1 {
+                2.0 * p.drift_range / (hyps - 1) as f64
+            } else {
+                0.0
+            };
+            let a_spec = folder.spectrum(a_win.iter().map(|&t| t as i64 - w0));
+            // Drift hypotheses shift the peak by up to drift_range * range between them.
+            let exclude = 3 + (2.0 * p.drift_range * range as f64 / bin as f64).ceil() as i64;
+            let mut best: Option<(PeakStats, f64)> = None;
+            let mut others: Vec<PeakStats> = Vec::with_capacity(hyps);
+            for h in 0..hyps {
+                let r = drift_centre - p.drift_range + step * h as f64;
+                let sign = match dir {
+                    Direction::AB => -1.0,
+                    Direction::BA => 1.0,
+                };
+                let b_spec = folder.spectrum(b_win.iter().map(|&t| {
+                    let t = t as i64;
+                    t - w0 + (sign * r * (t - s0) as f64).round() as i64
+                }));
+                let c = match dir {
+                    Direction::AB => folder.correlate(&a_spec, &b_spec),
+                    Direction::BA => folder.correlate(&b_spec, &a_spec),
+                };
+                if let Some(st) = peak_stats(c, max_lag_bins, exclude) {
+                    if best.is_none_or(|(b, _)| st.significance > b.significance) {
+                        if let Some((b, _)) = best {
+                            others.push(b);
+                        }
+                        best = Some((st, r));
+                    } else {
+                        others.push(st);
+                    }
+                }
+            }
+            match best {
+                None => last = (Reason::NoSignificantPeak, 0.0),
+                Some((st, r)) => {
+                    let runner = others
+                        .iter()
+                        .map(|o| {
+                            if (o.lag_bins - st.lag_bins).abs() > exclude {
+                                o.significance
+                            } else {
+                                o.runner_up
+                            }
+                        })
+                        .fold(st.runner_up, f64::max);
+                    if st.significance < p.min_significance {
+                        last = (Reason::NoSignificantPeak, st.significance);
+                    } else if runner >= p.ambiguity_ratio * st.significance {
+                        last = (Reason::AmbiguousPeak, st.significance);
+                    } else {
+                        return Ok(Coarse {
+                            line: PeakLine {
+                                ref_time_ps: s0,
+                                offset_ps: (st.lag_bins as f64 + 1.0) * bin as f64,
+                                drift: r,
+                            },
+                            window: (w0, w0 + tw),
+                            bin_ps: bin,
+                            drift_step: step,
+                            significance: st.significance,
+                        });
+                    }
+                }
+            }
+        }
+        if tw >= span_len {
+            break;
+        }
+    }
+    Err(last)
+}
+
+/// Candidate pairs `(s, e)` of `dir` with B time `s` in `[lo, hi)` and `|e| <= half_ps`
+/// about `line`.
+fn collect(
+    tags: &LinkTags<'_>,
+    dir: Direction,
+    line: &PeakLine,
+    half_ps: f64,
+    (lo, hi): (i64, i64),
+) -> Vec<(i64, f64)> {
+    let streams = tags.for_direction(dir);
+    let remote_range = match dir {
+        Direction::AB => (lo, hi),
+        Direction::BA => {
+            let pad = half_ps.ceil() as i64 + 2;
+            (
+                lo + line.at(lo).floor() as i64 - pad,
+                hi + line.at(hi).ceil() as i64 + pad,
+            )
+        }
+    };
+    let mut out = Vec::new();
+    scan(dir, streams, line, half_ps, remote_range, |s, e| {
+        if (lo..hi).contains(&s) {
+            out.push((s, e));
+        }
+    });
+    out
+}
+
+/// Joint (offset, drift) histogram search over a candidate list: the residual offset within
+/// `+-half_ps` and residual drift within `+-drift_half`, on bins of `bin_ps`. Returns the
+/// best (offset, drift) correction about `ref_ps`.
+fn list_search(
+    points: &[(i64, f64)],
+    ref_ps: i64,
+    half_ps: f64,
+    drift_half: f64,
+    bin_ps: f64,
+    max_u_ps: f64,
+) -> (f64, f64) {
+    let nbins = (2.0 * half_ps / bin_ps).ceil() as usize + 1;
+    let steps = ((2.0 * drift_half * max_u_ps / bin_ps).ceil() as usize + 1).min(4097);
+    let dstep = if steps > 1 {
+        2.0 * drift_half / (steps - 1) as f64
+    } else {
+        0.0
+    };
+    let mut hist = vec![0u32; nbins + 1];
+    let (mut best, mut best_off, mut best_drift) = (0u32, 0.0, 0.0);
+    for k in 0..steps {
+        let d = -drift_half + dstep * k as f64;
+        hist.iter_mut().for_each(|h| *h = 0);
+        for &(s, e) in points {
+            let v = e - d * (s - ref_ps) as f64 + half_ps;
+            if v >= 0.0 && v < nbins as f64 * bin_ps {
+                hist[(v / bin_ps) as usize] += 1;
+            }
+        }
+        for i in 0..nbins {
+            let two = hist[i] + hist[i + 1];
+            if two > best {
+                best = two;
+                best_off = (i as f64 + 1.0) * bin_ps - half_ps;
+                best_drift = d;
+            }
+        }
+    }
+    (best_off, best_drift)
+}
+
+fn apply_fit(line: &PeakLine, fit: &LineFit) -> PeakLine {
+    PeakLine {
+        ref_time_ps: line.ref_time_ps,
+        offset_ps: line.offset_ps
+            + fit.intercept_ps
+            + fit.slope * (line.ref_time_ps as f64 - fit.mean_s_ps),
+        drift: line.drift + fit.slope,
+    }
+}
+
+fn acquire_direction(
+    tags: &LinkTags<'_>,
+    dir: Direction,
+    span: (i64, i64),
+    drift_centre: f64,
+    p: &AcquireParams,
+) -> Result<PeakFit, Failure> {
+    let c = coarse(tags, dir, span, drift_centre, p)?;
+    let min_band = 4.0 * p.resolution_ps;
+    let bin = c.bin_ps as f64;
+    // Stage 2: narrow the peak on the coarse window's candidate list.
+    let mut line = c.line;
+    let mut half = 2.5 * bin;
+    let mut drift_half = c.drift_step / 2.0 + bin / (c.window.1 - c.window.0) as f64;
+    let mut step_bin = bin / LIST_NARROWING;
+    let max_u = ((c.window.1 - c.window.0) / 2) as f64;
+    let mut points = collect(tags, dir, &line, half, c.window);
+    loop {
+        let (de, dd) = list_search(&points, line.ref_time_ps, half, drift_half, step_bin, max_u);
+        line.offset_ps += de;
+        line.drift += dd;
+        for (s, e) in points.iter_mut() {
+            *e -= de + dd * (*s - line.ref_time_ps) as f64;
+        }
+        half = 3.0 * step_bin;
+        drift_half = step_bin / max_u;
+        if step_bin <= p.list_min_bin_ps {
+            break;
+        }
+        step_bin = (step_bin / LIST_NARROWING).max(p.list_min_bin_ps);
+    }
+    let fit = trimmed_fit(&points, half, FIT_BAND_SIGMAS, min_band, 6)
+        .ok_or((Reason::TooFewEvents, c.significance))?;
+    line = apply_fit(&line, &fit);
+    let mut fit = fit;
+    // Stage 3: grow the window to the whole span.
+    let mut window = c.window;
+    while window.0 > span.0 || window.1 < span.1 {
+        let len = window.1 - window.0;
+        window = ((window.0 - len).max(span.0), (window.1 + len).min(span.1));
+        let slope_sigma = fit.rms_ps / fit.suu_ps2.max(1.0).sqrt();
+        let reach = (window.0 - line.ref_time_ps)
+            .abs()
+            .max((window.1 - line.ref_time_ps).abs()) as f64;
+        let band = (FIT_BAND_SIGMAS * (fit.rms_ps + slope_sigma * reach)).max(min_band);
+        let points = collect(tags, dir, &line, band, window);
+        fit = trimmed_fit(&points, band, FIT_BAND_SIGMAS, min_band, 4)
+            .ok_or((Reason::TooFewEvents, c.significance))?;
+        line = apply_fit(&line, &fit);
+    }
+    if fit.rms_ps > p.max_peak_rms_ps {
+        return Err((Reason::ResolutionOutOfRange, c.significance));
+    }
+    // Final: refer to the span centre, count core and side bands.
+    let centre = span.0 + (span.1 - span.0) / 2;
+    let line = line.rebased(centre);
+    let band = (FIT_BAND_SIGMAS * fit.rms_ps).max(min_band);
+    let side = (SIDE_BAND_SIGMAS * fit.rms_ps).max(3.0 * min_band);
+    let (mut core, mut sides) = (0u64, 0u64);
+    for (_, e) in collect(tags, dir, &line, side, span) {
+        if e.abs() <= band {
+            core += 1;
+        } else {
+            sides += 1;
+        }
+    }
+    let accidentals = sides as f64 * band / (side - band);
+    if core < p.min_coincidences {
+        return Err((Reason::TooFewEvents, c.significance));
+    }
+    let du = centre as f64 - fit.mean_s_ps;
+    let n = fit.n as f64;
+    let suu = fit.suu_ps2.max(1.0);
+    Ok(PeakFit {
+        line,
+        sigma_ps: fit.rms_ps * (1.0 / n + du * du / suu).sqrt(),
+        drift_sigma: fit.rms_ps / suu.sqrt(),
+        rms_ps: fit.rms_ps,
+        coincidences: core,
+        accidentals,
+        band_ps: band,
+        coarse_significance: c.significance,
+        significance: (core as f64 - accidentals) / accidentals.max(1.0).sqrt(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testgen::{Link, Streams};
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+
+    fn tags(s: &Streams) -> LinkTags<'_> {
+        LinkTags {
+            a_local_ps: &s.a_local,
+            a_remote_ps: &s.a_remote,
+            b_local_ps: &s.b_local,
+            b_remote_ps: &s.b_remote,
+        }
+    }
+
+    /// The B-time span that both B channels cover.
+    fn b_span(s: &Streams) -> (u64, u64) {
+        (
+            s.b_local[0].max(s.b_remote[0]),
+            s.b_local[s.b_local.len() - 1].min(s.b_remote[s.b_remote.len() - 1]),
+        )
+    }
+
+    fn lock_of(out: AcquireOutcome) -> Lock {
+        match out {
+            AcquireOutcome::Locked(l) => l,
+            AcquireOutcome::Failed { reason, .. } => panic!("no lock: {reason}"),
+        }
+    }
+
+    /// model.md section 1 floor: RMS(delta) = sqrt(sA^2 + sB^2) / sqrt(2 N).
+    #[test]
+    fn static_link_delta_error_matches_jitter_floor() {
+        let n_pairs = 500.0;
+        let link = Link {
+            duration_ps: 250_000_000_000,
+            pair_rate_hz: n_pairs / 0.25,
+            ..Link::default()
+        };
+        let predicted =
+            (link.jitter_a_ps.powi(2) + link.jitter_b_ps.powi(2)).sqrt() / (2.0 * n_pairs).sqrt();
+        let seeds = 40;
+        let mut sum2 = 0.0;
+        let mut sigma_sum = 0.0;
+        for seed in 0..seeds {
+            let s = link.generate(seed);
+            let (lo, hi) = b_span(&s);
+            let lock =
+                lock_of(acquire(&tags(&s), lo, hi, None, &AcquireParams::default()).unwrap());
+            let sol = lock.solution(0.0, &ChannelDelays::default());
+            let err = sol.delta_ps - link.delta_at_b(lock.ab.line.ref_time_ps as f64);
+            sum2 += err * err;
+            sigma_sum += sol.sigma_ps;
+        }
+        let rms = (sum2 / seeds as f64).sqrt();
+        let ratio = rms / predicted;
+        assert!(
+            (1.0 / 1.5..=1.5).contains(&ratio),
+            "rms {rms:.3} ps, predicted {predicted:.3} ps"
+        );
+        // The reported sigma comes from the peak and agrees with the floor too.
+        let mean_sigma = sigma_sum / seeds as f64;
+        assert!(
+            (mean_sigma / predicted - 1.0).abs() < 0.2,
+            "sigma {mean_sigma}"
+        );
+    }
+
+    /// The acquisition workload (target 5e5 /s with 1% paired, reference 7e3 /s,
+    /// 100 ps jitter), over 2 s instead of 12 s, with offsets and frequency offsets drawn
+    /// across the default search ranges.
+    #[test]
+    fn acquisition_workload_recovers_offset_and_frequency() {
+        let mut rng = StdRng::seed_from_u64(7);
+        for seed in 0..3 {
+            let link = Link {
+                duration_ps: 2_000_000_000_000,
+                pair_rate_hz: 5e3,
+                local_singles_hz: 5e5 - 5e3,
+                remote_singles_hz: 7e3 - 5e3,
+                jitter_a_ps: 100.0,
+                jitter_b_ps: 100.0,
+                delta0_ps: rng.random_range(-9e10..9e10),
+                freq_offset: rng.random_range(-29e-6..29e-6),
+                light_ps: 3e9,
+                ..Link::default()
+            };
+            let s = link.generate(100 + seed);
+            let (lo, hi) = b_span(&s);
+            let lock =
+                lock_of(acquire(&tags(&s), lo, hi, None, &AcquireParams::default()).unwrap());
+            let sol = lock.solution(0.0, &ChannelDelays::default());
+            let truth = link.delta_at_b(lock.ab.line.ref_time_ps as f64);
+            assert!(
+                (sol.delta_ps - truth).abs() < 10.0,
+                "seed {seed}: delta {} vs {truth}",
+                sol.delta_ps
+            );
+            assert!(
+                (sol.freq_offset - link.freq_offset).abs() < 1e-10,
+                "seed {seed}: y {} vs {}",
+                sol.freq_offset,
+                link.freq_offset
+            );
+            assert!((sol.round_trip_ps - 2.0 * link.light_ps).abs() < 20.0);
+        }
+    }
+
+    #[test]
+    fn moving_link_reports_range_rate_and_uses_a_prediction() {
+        let link = Link {
+            range_rate_mps: 6000.0,
+            freq_offset: 3e-9,
+            ..Link::default()
+        };
+        let s = link.generate(3);
+        let (lo, hi) = b_span(&s);
+        for prior in [None, Some(6000.0)] {
+            let lock =
+                lock_of(acquire(&tags(&s), lo, hi, prior, &AcquireParams::default()).unwrap());
+            let sol = lock.solution(0.0, &ChannelDelays::default());
+            // model.md section 1 is first order: the peaks of this link (light time at
+            // emission, referred to reception) differ from it by v^2 / (2c) = 0.06 m/s.
+            assert!(
+                (sol.range_rate_mps - 6000.0).abs() < 0.2,
+                "{}",
+                sol.range_rate_mps
+            );
+            // Likewise the changing light time adds -v^2 / (2 c^2) = -2e-10 to d(delta)/ds.
+            assert!(
+                (sol.freq_offset - 3e-9).abs() < 3e-10,
+                "{}",
+                sol.freq_offset
+            );
+        }
+    }
+
+    #[test]
+    fn delays_and_nonreciprocity_are_subtracted() {
+        let link = Link::default();
+        let delays = ChannelDelays {
+            b_remote_ps: 400.0,
+            a_remote_ps: 100.0,
+            ..ChannelDelays::default()
+        };
+        let mut s = link.generate(5);
+        s.b_remote.iter_mut().for_each(|t| *t += 400);
+        s.a_remote.iter_mut().for_each(|t| *t += 100);
+        let (lo, hi) = b_span(&s);
+        let lock = lock_of(acquire(&tags(&s), lo, hi, None, &AcquireParams::default()).unwrap());
+        let truth = link.delta_at_b(lock.ab.line.ref_time_ps as f64);
+        let raw = lock.solution(0.0, &ChannelDelays::default());
+        assert!(
+            (raw.delta_ps - truth - 150.0).abs() < 10.0,
+            "uncalibrated bias is half the difference"
+        );
+        let fixed = lock.solution(25.0, &delays);
+        assert!((fixed.delta_ps - (truth - 25.0)).abs() < 10.0);
+        assert!((fixed.round_trip_ps - 2.0 * link.light_ps).abs() < 20.0);
+    }
+
+    fn failure_reason(out: AcquireOutcome) -> Reason {
+        match out {
+            AcquireOutcome::Failed { reason, .. } => reason,
+            AcquireOutcome::Locked(l) => panic!("unexpected lock {l:?}"),
+        }
+    }
+
+    #[test]
+    fn uncorrelated_streams_fail_without_a_guess() {
+        let link = Link {
+            pair_rate_hz: 1e-3,
+            ..Link::default()
+        };
+        let s = link.generate(11);
+        let (lo, hi) = b_span(&s);
+        let reason =
+            failure_reason(acquire(&tags(&s), lo, hi, None, &AcquireParams::default()).unwrap());
+        assert!(
+            matches!(reason, Reason::NoSignificantPeak | Reason::AmbiguousPeak),
+            "{reason}"
+        );
+    }
+
+    #[test]
+    fn sparse_streams_fail_with_too_few_events() {
+        let s = Streams {
+            a_local: vec![10, 20],
+            a_remote: vec![10, 20],
+            b_local: vec![10, 20],
+            b_remote: vec![10, 20],
+        };
+        let reason = failure_reason(
+            acquire(&tags(&s), 0, 1_000_000, None, &AcquireParams::default()).unwrap(),
+        );
+        assert_eq!(reason, Reason::TooFewEvents);
+    }
+
+    #[test]
+    fn a_peak_wider_than_the_limit_is_resolution_out_of_range() {
+        let link = Link {
+            jitter_a_ps: 20_000.0,
+            jitter_b_ps: 20_000.0,
+            ..Link::default()
+        };
+        let s = link.generate(2);
+        let (lo, hi) = b_span(&s);
+        let reason =
+            failure_reason(acquire(&tags(&s), lo, hi, None, &AcquireParams::default()).unwrap());
+        assert_eq!(reason, Reason::ResolutionOutOfRange);
+    }
+
+    #[test]
+    fn bad_input_is_an_error_not_a_panic() {
+        let good = vec![1u64, 2, 3];
+        let unsorted = vec![1u64, 3, 2];
+        let empty: Vec<u64> = Vec::new();
+        let t = LinkTags {
+            a_local_ps: &good,
+            a_remote_ps: &good,
+            b_local_ps: &good,
+            b_remote_ps: &unsorted,
+        };
+        let p = AcquireParams::default();
+        assert!(matches!(
+            acquire(&t, 0, 10, None, &p),
+            Err(CorrelateError::Unsorted {
+                channel: Channel::BRemote,
+                index: 2,
+                ..
+            })
+        ));
+        let t = LinkTags {
+            b_remote_ps: &empty,
+            ..t
+        };
+        assert!(matches!(
+            acquire(&t, 0, 10, None, &p),
+            Err(CorrelateError::EmptyStream {
+                channel: Channel::BRemote
+            })
+        ));
+        let t = LinkTags {
+            b_remote_ps: &good,
+            ..t
+        };
+        for bad in [
+            AcquireParams {
+                offset_range_ps: f64::NAN,
+                ..p.clone()
+            },
+            AcquireParams {
+                drift_range: -1.0,
+                ..p.clone()
+            },
+            AcquireParams {
+                fft_log2: 40,
+                ..p.clone()
+            },
+            AcquireParams {
+                ambiguity_ratio: 0.0,
+                ..p.clone()
+            },
+        ] {
+            assert!(matches!(
+                acquire(&t, 0, 10, None, &bad),
+                Err(CorrelateError::InvalidParameter { .. })
+            ));
+        }
+        assert!(acquire(&t, 10, 10, None, &p).is_err());
+        assert!(acquire(&t, 0, 10, Some(f64::INFINITY), &p).is_err());
+    }
+}

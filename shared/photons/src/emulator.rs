@@ -416,9 +416,12 @@ impl Emulator {
             } else {
                 clock.correction_ps(abs)
             };
-            let whole = (e.jittered + corr + det.delay_ps).floor();
-            let tag = e.base + whole as i64;
-            let tag = tag - tag.rem_euclid(res);
+            let tag = e.base + floor_i64(e.jittered + corr + det.delay_ps);
+            let tag = if res == 1 {
+                tag
+            } else {
+                tag - tag.rem_euclid(res)
+            };
             let in_batch = tag >= start && tag < end;
             if last.is_some_and(|l| e.since(&l) < det.dead_time_ps) {
                 lost += u64::from(in_batch);
@@ -435,6 +438,14 @@ impl Emulator {
         }
         lost
     }
+}
+
+/// `floor(x)` as an integer, without the libm call that `f64::floor` compiles to on baseline
+/// x86-64 (it has no rounding instruction before SSE4.1).
+#[inline]
+fn floor_i64(x: f64) -> i64 {
+    let t = x as i64;
+    t - i64::from((t as f64) > x)
 }
 
 /// Slots whose births can fall in `[lo, hi]` (ps from `anchor`).
@@ -587,13 +598,16 @@ fn gen(
     }
 }
 
-/// Merges three sorted lists by arrival time.
+/// Merges three sorted lists by arrival time, the two shorter ones first so that the long one
+/// is copied once.
 fn merge3(parts: &[Vec<Ev>; 3], out: &mut Vec<Ev>) {
+    let mut idx = [0usize, 1, 2];
+    idx.sort_unstable_by_key(|&i| parts[i].len());
     out.clear();
     out.reserve(parts.iter().map(Vec::len).sum());
-    let mut tmp = Vec::with_capacity(parts[0].len() + parts[1].len());
-    merge2(&parts[0], &parts[1], &mut tmp);
-    merge2(&tmp, &parts[2], out);
+    let mut tmp = Vec::with_capacity(parts[idx[0]].len() + parts[idx[1]].len());
+    merge2(&parts[idx[0]], &parts[idx[1]], &mut tmp);
+    merge2(&tmp, &parts[idx[2]], out);
 }
 
 fn merge2(a: &[Ev], b: &[Ev], out: &mut Vec<Ev>) {

@@ -6,6 +6,7 @@
 
 mod common;
 mod fom;
+mod link;
 mod paper;
 mod plot;
 mod shadow;
@@ -37,6 +38,9 @@ enum Command {
     /// Precision shadows at one instant: the ground cells that can sync below a threshold, as CSV
     /// and a PNG map with the satellites' sub-points.
     Shadow(shadow::Args),
+    /// Emulate one ground-to-satellite link at one moment, correlate with no prior on the
+    /// offset, and print the truth next to the estimate and the predicted t_bin.
+    Link(link::Args),
     /// The paper's tables (arXiv:2311.11155 Tables 1 and 2) next to skyclock's computed values.
     Paper(paper::Args),
     /// Prints a scenario as TOML with every field and its value (a starting point for a file).
@@ -50,6 +54,7 @@ fn main() -> std::process::ExitCode {
         Command::Trace(a) => trace::run(a),
         Command::Shadow(a) => shadow::run(a),
         Command::Paper(a) => paper::run(a),
+        Command::Link(a) => link::run(a),
         Command::Scenario(a) => common::print_scenario(a),
     };
     match result {

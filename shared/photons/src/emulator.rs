@@ -60,6 +60,7 @@ pub struct BatchStats {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Class {
     LocalOnly,
+    LocalOnlyTopUp,
     Coincident,
     RemoteOnly,
     LocalNoise,
@@ -74,6 +75,7 @@ impl Class {
             Class::RemoteOnly => 3,
             Class::LocalNoise => 4,
             Class::RemoteNoise => 5,
+            Class::LocalOnlyTopUp => 6,
         }
     }
 }
@@ -126,7 +128,7 @@ pub struct Emulator {
     /// Nodes of the direction self -> other (local photons' partners, for the detection odds).
     outbound: Nodes,
     /// Scratch: per-class events.
-    parts: [Vec<Ev>; 3],
+    parts: [Vec<Ev>; 4],
     merged: Vec<Ev>,
     stats: BatchStats,
 }
@@ -253,13 +255,17 @@ impl Emulator {
                 let pr =
                     |f: f64| kappa_rx * (n0.transmission + (n1.transmission - n0.transmission) * f);
                 let pr_max = kappa_rx * n0.transmission.max(n1.transmission);
-                gen(
+                // Local photon detected, partner lost: rate R kappa (1 - pr(f)), drawn exactly
+                // as a process at R kappa (1 - pr_max) that needs no thinning plus a sparse
+                // top-up at R kappa (pr_max - pr_min) thinned to (pr_max - pr(f)).
+                let pr_min = kappa_rx * n0.transmission.min(n1.transmission);
+                gen::<false>(
                     &self.cfg,
                     me,
                     Class::LocalOnly,
                     k,
-                    rate_local,
-                    |f| 1.0 - pr(f),
+                    rate_local * (1.0 - pr_max),
+                    |_| 1.0,
                     |_| 0.0,
                     base,
                     lo,
@@ -268,8 +274,25 @@ impl Emulator {
                     0,
                     &mut self.parts[0],
                 );
+                if pr_max > pr_min {
+                    gen::<true>(
+                        &self.cfg,
+                        me,
+                        Class::LocalOnlyTopUp,
+                        k,
+                        rate_local * (pr_max - pr_min),
+                        |f| (pr_max - pr(f)) / (pr_max - pr_min),
+                        |_| 0.0,
+                        base,
+                        lo,
+                        hi,
+                        det.jitter_ps,
+                        0,
+                        &mut self.parts[3],
+                    );
+                }
                 if pr_max > 0.0 {
-                    gen(
+                    gen::<true>(
                         &self.cfg,
                         me,
                         Class::Coincident,
@@ -286,7 +309,7 @@ impl Emulator {
                     );
                 }
                 if noise_hz > 0.0 {
-                    gen(
+                    gen::<false>(
                         &self.cfg,
                         me,
                         Class::LocalNoise,
@@ -325,7 +348,7 @@ impl Emulator {
                 let tau = |f: f64| n0.tau_ps + (n1.tau_ps - n0.tau_ps) * f;
                 if pr_max > 0.0 {
                     let coinc = q.source_rate_hz * q.local.kappa * pr_max;
-                    gen(
+                    gen::<true>(
                         &self.cfg,
                         other,
                         Class::Coincident,
@@ -341,7 +364,7 @@ impl Emulator {
                         &mut self.parts[1],
                     );
                     let only = q.source_rate_hz * (1.0 - q.local.kappa) * pr_max;
-                    gen(
+                    gen::<true>(
                         &self.cfg,
                         other,
                         Class::RemoteOnly,
@@ -362,7 +385,7 @@ impl Emulator {
             if noise_hz > 0.0 {
                 for k in s0..=s1 {
                     let base = (k * slot - anchor) as f64;
-                    gen(
+                    gen::<false>(
                         &self.cfg,
                         me,
                         Class::RemoteNoise,
@@ -380,7 +403,7 @@ impl Emulator {
                 }
             }
         }
-        merge3(&self.parts, &mut self.merged);
+        merge_all(&self.parts, &mut self.merged);
     }
 
     /// Applies dead time from `first` on, then the clock, delay and resolution, and appends the
@@ -529,11 +552,12 @@ fn truncated_normal(r: &mut Xoshiro256PlusPlus, k: f64) -> f64 {
 
 /// Draws one class of one slot: a Poisson process at `rate_max_hz` thinned by `accept(f)` (f is
 /// the position in the slot, 0 to 1), each kept event delayed by `delay(f)` ps and jittered.
+/// `THIN` is false for processes that keep every event (no acceptance draw).
 /// `z_index` picks which of the class's normals this party uses (the coincident class draws
 /// two, one per detector, so that both parties consume the stream alike).
 #[allow(clippy::too_many_arguments)]
 #[inline]
-fn gen(
+fn gen<const THIN: bool>(
     cfg: &LinkConfig,
     emitter: Side,
     class: Class,
@@ -570,9 +594,11 @@ fn gen(
             break;
         }
         let f = t * inv_slot;
-        let u: f64 = r.random();
-        if u >= accept(f) {
-            continue;
+        if THIN {
+            let u: f64 = r.random();
+            if u >= accept(f) {
+                continue;
+            }
         }
         let z0 = truncated_normal(&mut r, k);
         let z = if class == Class::Coincident {
@@ -598,16 +624,21 @@ fn gen(
     }
 }
 
-/// Merges three sorted lists by arrival time, the two shorter ones first so that the long one
-/// is copied once.
-fn merge3(parts: &[Vec<Ev>; 3], out: &mut Vec<Ev>) {
-    let mut idx = [0usize, 1, 2];
+/// Merges sorted lists by arrival time, the shorter ones first so that the longest is copied
+/// once.
+fn merge_all(parts: &[Vec<Ev>; 4], out: &mut Vec<Ev>) {
+    let mut idx = [0usize, 1, 2, 3];
     idx.sort_unstable_by_key(|&i| parts[i].len());
+    let mut small: Vec<Ev> = Vec::new();
+    let mut tmp = Vec::new();
+    for &i in &idx[..3] {
+        tmp.clear();
+        merge2(&small, &parts[i], &mut tmp);
+        std::mem::swap(&mut small, &mut tmp);
+    }
     out.clear();
-    out.reserve(parts.iter().map(Vec::len).sum());
-    let mut tmp = Vec::with_capacity(parts[idx[0]].len() + parts[idx[1]].len());
-    merge2(&parts[idx[0]], &parts[idx[1]], &mut tmp);
-    merge2(&tmp, &parts[idx[2]], out);
+    out.reserve(small.len() + parts[idx[3]].len());
+    merge2(&small, &parts[idx[3]], out);
 }
 
 fn merge2(a: &[Ev], b: &[Ev], out: &mut Vec<Ev>) {

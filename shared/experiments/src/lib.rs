@@ -8,5 +8,7 @@
 #![deny(missing_docs)]
 
 pub mod link;
+pub mod track;
 
-pub use link::{run_link, LinkExperiment, LinkOutcome, LinkReport};
+pub use link::{run_link, ExperimentError, LinkExperiment, LinkOutcome, LinkReport};
+pub use track::{run_track, Ephemeris, TrackExperiment, TrackPoint};

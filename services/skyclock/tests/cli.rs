@@ -274,3 +274,40 @@ fn paper_reproduces_every_reference() {
     );
     assert!(!text.contains("DIFFERS"), "{text}");
 }
+
+#[test]
+fn link_reports_failure_with_reason_and_nulls() {
+    // At t = 1 s satellite 0:3 is below New York's horizon.
+    let v = json(&[
+        "link",
+        "--scenario",
+        "single-orbit",
+        "--station",
+        "New York",
+        "--sat",
+        "0:3",
+        "--at-s",
+        "1",
+        "--acq-ms",
+        "5",
+        "--offset-range-ms",
+        "10",
+        "--format",
+        "json",
+    ]);
+    assert_eq!(v["visible"], false);
+    assert_eq!(v["status"], "failed");
+    assert!(v["reason"].is_string(), "{v}");
+    assert!(
+        v["delta_est_ps"].is_null() && v["sigma_ps"].is_null(),
+        "{v}"
+    );
+    assert!(v["predicted_tbin_ps"].is_null(), "{v}");
+    assert!(
+        (v["delta_true_ps"].as_f64().unwrap() - 12_345_678.9).abs() < 1e-3,
+        "{v}"
+    );
+    let out = skyclock(&["link", "--sat", "7:1"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not in the constellation"));
+}

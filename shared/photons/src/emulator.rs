@@ -209,30 +209,50 @@ impl Emulator {
         let t1 = self.clock.true_time_of(end_ps as f64) + margin;
         let anchor = t0.floor() as i64;
         let (lo, hi) = (t0 - anchor as f64, t1 - anchor as f64);
+        // Work through the batch in chunks of arrival time that fit in cache; the dead-time
+        // state carries over from chunk to chunk.
+        let chunk = CHUNK_SLOTS as f64 * self.cfg.slot_ps as f64;
         for local in [true, false] {
             let det = if local { p.local } else { p.remote };
+            let mut sink = Sink::new(self.clock, &det, p.resolution_ps, start_ps, end_ps);
+            let dest = if local {
+                &mut out.local_ps
+            } else {
+                &mut out.remote_ps
+            };
+            let first_hi = (lo + chunk).min(hi);
             let mut lookback = self.cfg.dead_time_lookback * det.dead_time_ps + 1000.0;
             loop {
-                self.detections(local, anchor, lo - lookback, hi, &det);
-                match dead_time_start(&self.merged, lo - lookback, lo, det.dead_time_ps) {
-                    Some(first) => {
-                        let lost =
-                            self.tags(first, &det, p.resolution_ps, start_ps, end_ps, local, out);
-                        if local {
-                            self.stats.dead_time_lost_local = lost;
-                        } else {
-                            self.stats.dead_time_lost_remote = lost;
-                        }
-                        break;
-                    }
-                    None => lookback *= 2.0,
+                self.detections(local, anchor, lo - lookback, first_hi, &det);
+                if let Some(first) =
+                    dead_time_start(&self.merged, lo - lookback, lo, det.dead_time_ps)
+                {
+                    sink.feed(&self.merged[first..], dest);
+                    break;
                 }
+                lookback *= 2.0;
+            }
+            let mut c = first_hi;
+            while c < hi {
+                let c2 = (c + chunk).min(hi);
+                self.detections(local, anchor, c, c2, &det);
+                sink.feed(&self.merged, dest);
+                c = c2;
+            }
+            if !dest.is_sorted() {
+                // Jitter wider than the dead time can reorder neighbours.
+                dest.sort_unstable();
+            }
+            if local {
+                self.stats.dead_time_lost_local = sink.lost;
+            } else {
+                self.stats.dead_time_lost_remote = sink.lost;
             }
         }
         Ok(())
     }
 
-    /// Collects the true detections of one detector with arrival in `[lo, hi]` (ps from
+    /// Collects the true detections of one detector with arrival in `[lo, hi)` (ps from
     /// `anchor`) into `self.merged`, sorted.
     fn detections(&mut self, local: bool, anchor: i64, lo: f64, hi: f64, det: &Detector) {
         let me = self.side;
@@ -405,61 +425,68 @@ impl Emulator {
         }
         merge_all(&self.parts, &mut self.merged);
     }
+}
 
-    /// Applies dead time from `first` on, then the clock, delay and resolution, and appends the
-    /// tags in `[start_ps, end_ps)`. Returns the detections lost to dead time.
-    #[allow(clippy::too_many_arguments)]
-    fn tags(
-        &mut self,
-        first: usize,
-        det: &Detector,
-        resolution_ps: u64,
-        start_ps: u64,
-        end_ps: u64,
-        local: bool,
-        out: &mut Batch,
-    ) -> u64 {
-        let dest = if local {
-            &mut out.local_ps
-        } else {
-            &mut out.remote_ps
-        };
-        let res = resolution_ps as i64;
-        let mut last: Option<Ev> = None;
-        let mut lost = 0u64;
-        let (start, end) = (start_ps as i64, end_ps as i64);
-        let clock = &self.clock;
-        let simple =
-            clock.model.white_phase_rms_ps == 0.0 && clock.model.random_walk_ps_per_sqrt_s == 0.0;
-        let (c0, y) = (clock.model.offset_ps, clock.model.freq_offset);
-        for e in &self.merged[first..] {
+/// Arrival-time chunks per pass, in slots: a chunk's events fit in the CPU cache.
+const CHUNK_SLOTS: i64 = 16;
+
+/// The last stage of a detector: dead time on the true arrival times, then the clock, the
+/// channel delay and the tagger's resolution; keeps the tags inside the batch.
+struct Sink {
+    clock: Clock,
+    det: Detector,
+    res: i64,
+    start: i64,
+    end: i64,
+    simple: bool,
+    last: Option<Ev>,
+    /// Detections inside the batch lost to dead time.
+    lost: u64,
+}
+
+impl Sink {
+    fn new(clock: Clock, det: &Detector, resolution_ps: u64, start_ps: u64, end_ps: u64) -> Self {
+        Sink {
+            clock,
+            det: *det,
+            res: resolution_ps as i64,
+            start: start_ps as i64,
+            end: end_ps as i64,
+            simple: clock.model.white_phase_rms_ps == 0.0
+                && clock.model.random_walk_ps_per_sqrt_s == 0.0,
+            last: None,
+            lost: 0,
+        }
+    }
+
+    /// Feeds detections in arrival order.
+    #[inline]
+    fn feed(&mut self, events: &[Ev], dest: &mut Vec<u64>) {
+        let (c0, y) = (self.clock.model.offset_ps, self.clock.model.freq_offset);
+        let (dead, delay) = (self.det.dead_time_ps, self.det.delay_ps);
+        for e in events {
             let abs = e.base as f64 + e.jittered;
-            let corr = if simple {
+            let corr = if self.simple {
                 c0 + y * abs
             } else {
-                clock.correction_ps(abs)
+                self.clock.correction_ps(abs)
             };
-            let tag = e.base + floor_i64(e.jittered + corr + det.delay_ps);
-            let tag = if res == 1 {
+            let tag = e.base + floor_i64(e.jittered + corr + delay);
+            let tag = if self.res == 1 {
                 tag
             } else {
-                tag - tag.rem_euclid(res)
+                tag - tag.rem_euclid(self.res)
             };
-            let in_batch = tag >= start && tag < end;
-            if last.is_some_and(|l| e.since(&l) < det.dead_time_ps) {
-                lost += u64::from(in_batch);
+            let in_batch = tag >= self.start && tag < self.end;
+            if self.last.is_some_and(|l| e.since(&l) < dead) {
+                self.lost += u64::from(in_batch);
                 continue;
             }
-            last = Some(*e);
+            self.last = Some(*e);
             if in_batch {
                 dest.push(tag as u64);
             }
         }
-        if !dest.is_sorted() {
-            // Jitter wider than the dead time can reorder neighbours.
-            dest.sort_unstable();
-        }
-        lost
     }
 }
 
@@ -613,7 +640,7 @@ fn gen<const THIN: bool>(
         };
         let arrival = t + delay(f);
         let from_anchor = base + arrival;
-        if from_anchor >= lo && from_anchor <= hi {
+        if from_anchor >= lo && from_anchor < hi {
             out.push(Ev {
                 base: slot_edge,
                 arrival,
@@ -644,7 +671,7 @@ fn merge_all(parts: &[Vec<Ev>; 4], out: &mut Vec<Ev>) {
 fn merge2(a: &[Ev], b: &[Ev], out: &mut Vec<Ev>) {
     let (mut i, mut j) = (0, 0);
     while i < a.len() && j < b.len() {
-        if a[i].t <= b[j].t {
+        if b[j].since(&a[i]) >= 0.0 {
             out.push(a[i]);
             i += 1;
         } else {

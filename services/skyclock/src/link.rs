@@ -31,8 +31,9 @@ pub struct Args {
     /// Start of the acquisition, s after the scenario epoch (true time).
     #[arg(long, default_value_t = 16_000.0, value_name = "S")]
     pub at_s: f64,
-    /// Acquisition length on B's clock, ms.
-    #[arg(long, default_value_t = 5.0, value_name = "MS")]
+    /// Acquisition length on B's clock, ms. Short windows on the weak uplink may not reach a
+    /// significant peak; the status then says so.
+    #[arg(long, default_value_t = 20.0, value_name = "MS")]
     pub acq_ms: f64,
     /// Injected clock offset of B against A (delta), ps.
     #[arg(long, default_value_t = 12_345_678.9, value_name = "PS")]

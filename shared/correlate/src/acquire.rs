@@ -3,21 +3,27 @@
 //! Per direction (model.md section 1):
 //! 1. **Coarse, FFT.** B's tags in a short window mid-span and A's tags in that window widened by the
 //!    offset range are binned and folded modulo a period of at least twice the offset range,
-//!    and cross-correlated with a real FFT. The peaks move at `v_rad/c +- y`, so the window is
-//!    searched under a few drift hypotheses, spaced so that the residual smear stays within
-//!    half a bin; B's tags are compensated (`s' = s -+ r (s - s0)`), A's never. When no peak
-//!    stands out, the window doubles (and with it the number of hypotheses).
+//!    and cross-correlated with a real FFT. The FFT length follows the denser side: the
+//!    background under every lag is the B window's tag count times the A tags per bin, so a
+//!    5e6 /s local detector gets ~260 ns bins (2^20) instead of 1 us. B's window has its mean
+//!    subtracted, which removes the dense side's slow count fluctuations from the background.
+//!    The peaks move at `v_rad/c +- y`, so the window is searched under a few drift
+//!    hypotheses, spaced so that the residual smear stays within half a bin; B's tags are
+//!    compensated (`s' = s -+ r (s - s0)`), A's never. When no peak stands out, the window
+//!    doubles, with the drift hypotheses (the bin doubles too only while the streams stay
+//!    sparse at the wider bin).
 //! 2. **Fine, coincidence lists.** Around the coarse peak the candidate pairs are few, so a
 //!    joint (offset, drift) histogram search on the list narrows the peak by 16 per step, and a
 //!    trimmed least-squares line takes over at the jitter scale.
 //! 3. **Whole span.** The window doubles around itself until it covers the span, each time
-//!    refitting the line inside a band set by the current uncertainty.
+//!    refitting inside a band set by the current uncertainty; a curvature (range acceleration)
+//!    enters the fit once it is significant.
 //!
 //! fpfind (S-Fifteen) estimates drift from two FFT windows and refines by re-binning; here the
 //! drift comes from a line fit to every coincidence of the span, which is the efficient
 //! estimator, and the fine stages never fold the background in.
 
-use crate::coinc::{scan, trimmed_fit, Direction, LineFit, PeakLine};
+use crate::coinc::{scan, trimmed_fit, Curve, Direction, LineFit, PeakLine};
 use crate::error::{check_range, check_sorted, Channel, CorrelateError};
 use crate::estimate::{LinkSolution, PeakMeasure, Reason, SPEED_OF_LIGHT_MPS};
 use crate::fft::{peak_stats, Folder, PeakStats};
@@ -72,17 +78,30 @@ pub struct AcquireParams {
     /// prediction). Default 30e-6, which covers LEO range rates up to 7.1 km/s plus clocks.
     /// Allowed [0, 1e-3].
     pub drift_range: f64,
-    /// log2 of the coarse FFT length. The coarse bin is the smallest power of two ps with
-    /// `bins * bin >= 2 * offset_range`. Default 18. Allowed 10..=24.
+    /// log2 of the smallest coarse FFT length. The coarse bin is the smallest power of two ps
+    /// with `bins * bin >= 2 * offset_range`. Default 18. Allowed 10..=24.
     pub fft_log2: u32,
+    /// log2 of the largest coarse FFT length. The length grows from `fft_log2` until the
+    /// widened (A) side folds to at most `max_fold_occupancy` tags per bin: the background
+    /// under every lag is the B window's tag count times that occupancy, so a dense local
+    /// detector (5e6 /s over +-100 ms is 1e6 tags) needs finer bins for the same significance.
+    /// Default 21. Allowed `fft_log2..=24`.
+    pub max_fft_log2: u32,
+    /// Target occupancy of the folded A side, in tags per bin (see `max_fft_log2`).
+    /// Default 1. Allowed (0, 1e6].
+    pub max_fold_occupancy: f64,
     /// Significance a coarse peak must reach to be accepted. Default 6. Allowed (0, 1e6].
     pub min_significance: f64,
     /// A runner-up peak (outside the best's neighbourhood) at or above this fraction of the
     /// best's significance makes the result ambiguous. Default 0.8. Allowed (0, 1].
     pub ambiguity_ratio: f64,
-    /// How many times the coarse bin and window may double together when no peak stands
-    /// out (the drift hypotheses per window stay the same). Default 12. Allowed 0..=20.
+    /// How many times the coarse window may double when no peak stands out (the bin stays,
+    /// so the drift hypotheses double with it). Default 12. Allowed 0..=16.
     pub max_doublings: u32,
+    /// Most drift hypotheses (one FFT pair each) a coarse window may take; the window stops
+    /// doubling before it needs more. Bounds the cost of a search that fails. Default 64.
+    /// Allowed 1..=65536.
+    pub max_drift_hypotheses: u32,
     /// Fewest tags a channel must have in the coarse window. Default 10. Allowed >= 1.
     pub min_events: u64,
     /// Fewest coincidences the refined peak must have. Default 10. Allowed >= 3.
@@ -104,9 +123,12 @@ impl Default for AcquireParams {
             offset_range_ps: 1e11,
             drift_range: 30e-6,
             fft_log2: 18,
+            max_fft_log2: 21,
+            max_fold_occupancy: 1.0,
             min_significance: 6.0,
             ambiguity_ratio: 0.8,
             max_doublings: 12,
+            max_drift_hypotheses: 64,
             min_events: 10,
             min_coincidences: 10,
             max_peak_rms_ps: 5000.0,
@@ -129,6 +151,20 @@ impl AcquireParams {
         check_range("drift_range", self.drift_range, 0.0, 1e-3, "[0, 1e-3]")?;
         check_range("fft_log2", self.fft_log2 as f64, 10.0, 24.0, "10..=24")?;
         check_range(
+            "max_fft_log2",
+            self.max_fft_log2 as f64,
+            self.fft_log2 as f64,
+            24.0,
+            "fft_log2..=24",
+        )?;
+        check_range(
+            "max_fold_occupancy",
+            self.max_fold_occupancy,
+            1e-9,
+            1e6,
+            "(0, 1e6]",
+        )?;
+        check_range(
             "min_significance",
             self.min_significance,
             1e-9,
@@ -142,6 +178,13 @@ impl AcquireParams {
             0.0,
             16.0,
             "0..=16",
+        )?;
+        check_range(
+            "max_drift_hypotheses",
+            self.max_drift_hypotheses as f64,
+            1.0,
+            65536.0,
+            "1..=65536",
         )?;
         check_range("min_events", self.min_events as f64, 1.0, 1e15, ">= 1")?;
         check_range(
@@ -169,18 +212,41 @@ impl AcquireParams {
         Ok(())
     }
 
-    /// The coarse bin width, in ps.
+    /// The widest level-0 coarse bin (at the smallest FFT length), in ps.
     pub(crate) fn coarse_bin_ps(&self) -> i64 {
-        let need = (2.0 * self.offset_range_ps / (1u64 << self.fft_log2) as f64).ceil() as u64;
+        self.coarse_bin_at(self.fft_log2)
+    }
+
+    /// The level-0 coarse bin for an FFT of `2^log2` bins: the smallest power of two ps that
+    /// folds the whole offset range `+-offset_range_ps` without aliasing.
+    fn coarse_bin_at(&self, log2: u32) -> i64 {
+        let need = (2.0 * self.offset_range_ps / (1u64 << log2) as f64).ceil() as u64;
         need.max(1).next_power_of_two() as i64
+    }
+
+    /// The FFT length (log2) that folds `tags` tags to at most `max_fold_occupancy` per bin,
+    /// within `fft_log2..=max_fft_log2`.
+    fn fold_log2_for(&self, tags: usize) -> u32 {
+        let need = (tags as f64 / self.max_fold_occupancy).ceil().min(1e12) as u64;
+        need.max(1)
+            .next_power_of_two()
+            .trailing_zeros()
+            .clamp(self.fft_log2, self.max_fft_log2)
     }
 }
 
 /// One refined peak.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PeakFit {
-    /// The peak's line on B's clock, referred to the span's centre.
+    /// The peak's line on B's clock, referred to the span's centre: its offset and its drift
+    /// there.
     pub line: PeakLine,
+    /// Rate of change of the drift, `d(dT/ds)/ds`, in 1/s: `a / c` for a range acceleration
+    /// `a`. 0 unless the span shows a significant curvature.
+    pub drift_rate_per_s: f64,
+    /// When `drift_rate_per_s` is 0, a bound on the drift rate the span may hide (the
+    /// rejected curvature plus 4 standard errors), in 1/s; else 0.
+    pub drift_rate_bound_per_s: f64,
     /// Standard error of the peak position at the reference time, in ps.
     pub sigma_ps: f64,
     /// Standard error of the drift.
@@ -298,6 +364,10 @@ pub fn acquire(
 /// accidentals (`(FIT, SIDE]`).
 const FIT_BAND_SIGMAS: f64 = 4.0;
 const SIDE_BAND_SIGMAS: f64 = 12.0;
+/// How many times A's widened window may wrap around the coarse period before the FFT grows.
+const WRAP_MAX: i64 = 2;
+/// Most refits of the whole span in the last stage of refinement.
+const FINAL_REFITS: u32 = 4;
 /// Each list-search step narrows the bin by this factor.
 const LIST_NARROWING: f64 = 16.0;
 
@@ -325,26 +395,58 @@ fn coarse(
     drift_centre: f64,
     p: &AcquireParams,
 ) -> Result<Coarse, Failure> {
-    let bin0 = p.coarse_bin_ps();
-    let n = 1usize << p.fft_log2;
-    let mut folder = Folder::new(n, bin0);
     let range = p.offset_range_ps.ceil() as i64;
     let span_len = span.1 - span.0;
+    let (b_tags, a_tags) = match dir {
+        Direction::AB => (tags.b_remote_ps, tags.a_local_ps),
+        Direction::BA => (tags.b_local_ps, tags.a_remote_ps),
+    };
+    // The bin follows the A side's density over the offset range (mid-span): the background
+    // under a lag is the B window's tag count times the A tags per bin, so a dense local
+    // detector needs fine bins. While the window doubles, the bin doubles with it only as
+    // long as the denser side stays within `max_fold_occupancy` tags per bin (sparse
+    // streams, where a wider bin costs nothing); beyond that it stays, and the significance
+    // grows as the square root of the window, with the drift hypotheses (which keep the
+    // smear within half a bin) doubling with it. Doubling bin and window together on dense
+    // streams would leave the significance unchanged.
+    let mid = span.0 + span_len / 2;
+    let a_count = slice_in(a_tags, mid - range, mid + range).len();
+    let log2_0 = p.fold_log2_for(a_count);
+    let bin0 = p.coarse_bin_at(log2_0);
+    let density = (a_count as f64 / (2 * range).max(1) as f64)
+        .max(slice_in(b_tags, span.0, span.1).len() as f64 / span_len as f64);
+    let mut folder: Option<Folder> = None;
     let base_window = if p.drift_range > 0.0 {
         (bin0 as f64 / p.drift_range) as i64
     } else {
         span_len >> p.max_doublings
     };
-    let (b_tags, a_tags) = match dir {
-        Direction::AB => (tags.b_remote_ps, tags.a_local_ps),
-        Direction::BA => (tags.b_local_ps, tags.a_remote_ps),
-    };
     let mut last: Failure = (Reason::TooFewEvents, 0.0);
     for level in 0..=p.max_doublings {
-        let bin = bin0 << level;
-        folder.set_bin_ps(bin);
-        let max_lag_bins = range / bin + 1;
         let tw = (base_window.max(1) << level).min(span_len);
+        let mut bin = bin0;
+        while bin < bin0 << level && density * (2 * bin) as f64 <= p.max_fold_occupancy {
+            bin *= 2;
+        }
+        // A's widened window may wrap around the period up to WRAP_MAX times (a little more
+        // background) before the FFT grows; at the largest FFT the bin grows instead.
+        let mut log2 = log2_0;
+        while (1i64 << log2) * bin < (2 * range + 2 * bin).max((tw + 2 * range) / WRAP_MAX) {
+            if log2 < p.max_fft_log2 {
+                log2 += 1;
+            } else {
+                bin *= 2;
+            }
+        }
+        let hyps = if p.drift_range > 0.0 {
+            (2.0 * p.drift_range * tw as f64 / bin as f64).ceil() as usize + 1
+        } else {
+            1
+        };
+        if hyps > p.max_drift_hypotheses as usize {
+            break;
+        }
+        let max_lag_bins = range / bin + 1;
         // The window sits mid-span, so that A's widened window is filled with data and the
         // correlation's background is flat over the searched lags.
         let w0 = span.0 + (span_len - tw) / 2;
@@ -354,10 +456,13 @@ fn coarse(
         if (b_win.len() as u64) < p.min_events || (a_win.len() as u64) < p.min_events {
             last = (Reason::TooFewEvents, 0.0);
         } else {
-            let hyps = if p.drift_range > 0.0 {
-                (2.0 * p.drift_range * tw as f64 / bin as f64).ceil() as usize + 1
-            } else {
-                1
+            let n = 1usize << log2;
+            let folder = match &mut folder {
+                Some(f) if f.len() == n => {
+                    f.set_bin_ps(bin);
+                    f
+                }
+                slot => slot.insert(Folder::new(n, bin)),
             };
             let step = if hyps > 1 {
                 2.0 * p.drift_range / (hyps - 1) as f64
@@ -375,10 +480,13 @@ fn coarse(
                     Direction::AB => -1.0,
                     Direction::BA => 1.0,
                 };
-                let b_spec = folder.spectrum(b_win.iter().map(|&t| {
-                    let t = t as i64;
-                    t - w0 + (sign * r * (t - s0) as f64).round() as i64
-                }));
+                let b_spec = folder.spectrum_flattened(
+                    b_win.iter().map(|&t| {
+                        let t = t as i64;
+                        t - w0 + (sign * r * (t - s0) as f64).round() as i64
+                    }),
+                    tw,
+                );
                 let c = match dir {
                     Direction::AB => folder.correlate(&a_spec, &b_spec),
                     Direction::BA => folder.correlate(&b_spec, &a_spec),
@@ -439,7 +547,7 @@ fn coarse(
 fn collect(
     tags: &LinkTags<'_>,
     dir: Direction,
-    line: &PeakLine,
+    curve: &Curve,
     half_ps: f64,
     (lo, hi): (i64, i64),
 ) -> Vec<(i64, f64)> {
@@ -449,13 +557,13 @@ fn collect(
         Direction::BA => {
             let pad = half_ps.ceil() as i64 + 2;
             (
-                lo + line.at(lo).floor() as i64 - pad,
-                hi + line.at(hi).ceil() as i64 + pad,
+                lo + curve.at(lo).floor() as i64 - pad,
+                hi + curve.at(hi).ceil() as i64 + pad,
             )
         }
     };
     let mut out = Vec::new();
-    scan(dir, streams, line, half_ps, remote_range, |s, e| {
+    scan(dir, streams, curve, half_ps, remote_range, |s, e| {
         if (lo..hi).contains(&s) {
             out.push((s, e));
         }
@@ -504,13 +612,17 @@ fn list_search(
     (best_off, best_drift)
 }
 
-fn apply_fit(line: &PeakLine, fit: &LineFit) -> PeakLine {
-    PeakLine {
-        ref_time_ps: line.ref_time_ps,
-        offset_ps: line.offset_ps
-            + fit.intercept_ps
-            + fit.slope * (line.ref_time_ps as f64 - fit.mean_s_ps),
-        drift: line.drift + fit.slope,
+/// The curve plus the fitted residual polynomial, about the curve's reference time.
+fn apply_fit(curve: &Curve, fit: &LineFit) -> Curve {
+    let r = curve.line.ref_time_ps as f64;
+    let delta = r - fit.mean_s_ps;
+    Curve {
+        line: PeakLine {
+            ref_time_ps: curve.line.ref_time_ps,
+            offset_ps: curve.line.offset_ps + fit.value(r),
+            drift: curve.line.drift + fit.slope + 2.0 * fit.curv * delta,
+        },
+        curv: curve.curv + fit.curv,
     }
 }
 
@@ -530,7 +642,7 @@ fn acquire_direction(
     let mut drift_half = c.drift_step / 2.0 + bin / (c.window.1 - c.window.0) as f64;
     let mut step_bin = bin / LIST_NARROWING;
     let max_u = ((c.window.1 - c.window.0) / 2) as f64;
-    let mut points = collect(tags, dir, &line, half, c.window);
+    let mut points = collect(tags, dir, &Curve::straight(line), half, c.window);
     loop {
         let (de, dd) = list_search(&points, line.ref_time_ps, half, drift_half, step_bin, max_u);
         line.offset_ps += de;
@@ -545,35 +657,48 @@ fn acquire_direction(
         }
         step_bin = (step_bin / LIST_NARROWING).max(p.list_min_bin_ps);
     }
-    let fit = trimmed_fit(&points, half, FIT_BAND_SIGMAS, min_band, 6)
+    let mut fit = trimmed_fit(&points, half, FIT_BAND_SIGMAS, min_band, 6, true)
         .ok_or((Reason::TooFewEvents, c.significance))?;
-    line = apply_fit(&line, &fit);
-    let mut fit = fit;
-    // Stage 3: grow the window to the whole span.
+    let mut curve = apply_fit(&Curve::straight(line), &fit);
+    // Stage 3: grow the window to the whole span. The band covers the current fit's
+    // uncertainty at the new window's edges, including a curvature the fit left out; the fit
+    // takes a curvature (range acceleration) once it is significant.
+    // On the whole span it refits until the fit stops gaining points (at most
+    // FINAL_REFITS times), so that a curvature first seen near the centre is followed out to
+    // the span's edges even when the coarse window already covered the span.
     let mut window = c.window;
-    while window.0 > span.0 || window.1 < span.1 {
+    let mut refits = 0;
+    let mut last_n = 0;
+    while refits < FINAL_REFITS {
+        if window == span {
+            if fit.n <= last_n + last_n / 1000 {
+                break;
+            }
+            refits += 1;
+        }
+        last_n = fit.n;
         let len = window.1 - window.0;
         window = ((window.0 - len).max(span.0), (window.1 + len).min(span.1));
-        let slope_sigma = fit.rms_ps / fit.suu_ps2.max(1.0).sqrt();
-        let reach = (window.0 - line.ref_time_ps)
-            .abs()
-            .max((window.1 - line.ref_time_ps).abs()) as f64;
-        let band = (FIT_BAND_SIGMAS * (fit.rms_ps + slope_sigma * reach)).max(min_band);
-        let points = collect(tags, dir, &line, band, window);
-        fit = trimmed_fit(&points, band, FIT_BAND_SIGMAS, min_band, 4)
+        let edge_band = |s: i64| {
+            let u = (s - curve.line.ref_time_ps) as f64;
+            FIT_BAND_SIGMAS * (fit.rms_ps + fit.value_sigma(s as f64)) + fit.curv_bound * u * u
+        };
+        let band = edge_band(window.0).max(edge_band(window.1)).max(min_band);
+        let points = collect(tags, dir, &curve, band, window);
+        fit = trimmed_fit(&points, band, FIT_BAND_SIGMAS, min_band, 4, true)
             .ok_or((Reason::TooFewEvents, c.significance))?;
-        line = apply_fit(&line, &fit);
+        curve = apply_fit(&curve, &fit);
     }
     if fit.rms_ps > p.max_peak_rms_ps {
         return Err((Reason::ResolutionOutOfRange, c.significance));
     }
     // Final: refer to the span centre, count core and side bands.
     let centre = span.0 + (span.1 - span.0) / 2;
-    let line = line.rebased(centre);
+    let curve = curve.rebased(centre);
     let band = (FIT_BAND_SIGMAS * fit.rms_ps).max(min_band);
     let side = (SIDE_BAND_SIGMAS * fit.rms_ps).max(3.0 * min_band);
     let (mut core, mut sides) = (0u64, 0u64);
-    for (_, e) in collect(tags, dir, &line, side, span) {
+    for (_, e) in collect(tags, dir, &curve, side, span) {
         if e.abs() <= band {
             core += 1;
         } else {
@@ -584,13 +709,12 @@ fn acquire_direction(
     if core < p.min_coincidences {
         return Err((Reason::TooFewEvents, c.significance));
     }
-    let du = centre as f64 - fit.mean_s_ps;
-    let n = fit.n as f64;
-    let suu = fit.suu_ps2.max(1.0);
     Ok(PeakFit {
-        line,
-        sigma_ps: fit.rms_ps * (1.0 / n + du * du / suu).sqrt(),
-        drift_sigma: fit.rms_ps / suu.sqrt(),
+        line: curve.line,
+        drift_rate_per_s: 2.0 * curve.curv * 1e12,
+        drift_rate_bound_per_s: 2.0 * fit.curv_bound * 1e12,
+        sigma_ps: fit.value_sigma(centre as f64),
+        drift_sigma: fit.slope_sigma(centre as f64),
         rms_ps: fit.rms_ps,
         coincidences: core,
         accidentals,
@@ -670,12 +794,15 @@ mod tests {
     }
 
     /// The acquisition workload (target 5e5 /s with 1% paired, reference 7e3 /s,
-    /// 100 ps jitter), over 2 s instead of 12 s, with offsets and frequency offsets drawn
-    /// across the default search ranges.
+    /// 100 ps jitter), with offsets and frequency offsets drawn across the default search
+    /// ranges, for 6 seeds. 2 s instead of 12 s keeps the test short: the coarse search
+    /// decides on its first window (35 ms, significance ~9) whatever the span, and 2 s still
+    /// hold 1e4 pairs per direction, so 10 ps is still 10 standard errors of delta (and 1e-10
+    /// several hundred of y); the full 12 s, with its timing, is in the bench.
     #[test]
     fn acquisition_workload_recovers_offset_and_frequency() {
         let mut rng = StdRng::seed_from_u64(7);
-        for seed in 0..3 {
+        for seed in 0..6 {
             let link = Link {
                 duration_ps: 2_000_000_000_000,
                 pair_rate_hz: 5e3,

@@ -38,101 +38,163 @@ impl PeakLine {
     }
 }
 
-/// First index at or after `start` whose tag is `>= target`, by galloping then bisection.
-///
-/// Galloping keeps the cost per sparse tag logarithmic in the gap, so that the dense side of a
-/// link (the local detector) is never walked tag by tag.
-#[inline]
-fn gallop(tags: &[u64], start: usize, target: i64) -> usize {
-    let target = target.max(0) as u64;
-    let mut lo = start;
-    let mut hi = start;
-    let mut step = 1;
-    while hi < tags.len() && tags[hi] < target {
-        lo = hi + 1;
-        hi += step;
-        step *= 2;
-    }
-    let hi = hi.min(tags.len());
-    lo + tags[lo..hi].partition_point(|&t| t < target)
+/// A peak's position as a parabola in B's tag time: a [`PeakLine`] plus a curvature, for
+/// links whose range accelerates (a LEO pass reaches about 100 m/s^2, so the peaks bend by
+/// `a u^2 / (2 c)`, 17 ns after 1 s).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Curve {
+    /// Offset and drift at `line.ref_time_ps`.
+    pub line: PeakLine,
+    /// Half the drift's rate of change, in 1/ps: `T(s) = offset + drift u + curv u^2`,
+    /// `u = s - ref` in ps.
+    pub curv: f64,
 }
 
-/// Splits a time in ps into an integer part and a fraction in [0, 1), so that long runs keep
-/// sub-ps precision.
-#[inline]
-fn split(x: f64) -> (i64, f64) {
-    let f = x.floor();
-    (f as i64, x - f)
+impl Curve {
+    /// A straight line.
+    pub fn straight(line: PeakLine) -> Curve {
+        Curve { line, curv: 0.0 }
+    }
+
+    /// The peak position at B time `s_ps`, in ps.
+    #[inline]
+    pub fn at(&self, s_ps: i64) -> f64 {
+        let u = (s_ps - self.line.ref_time_ps) as f64;
+        self.line.offset_ps + u * (self.line.drift + self.curv * u)
+    }
+
+    /// The drift `dT/ds` at `s_ps`.
+    pub fn drift_at(&self, s_ps: i64) -> f64 {
+        self.line.drift + 2.0 * self.curv * (s_ps - self.line.ref_time_ps) as f64
+    }
+
+    /// The same curve, referred to another B time.
+    pub fn rebased(&self, ref_time_ps: i64) -> Curve {
+        Curve {
+            line: PeakLine {
+                ref_time_ps,
+                offset_ps: self.at(ref_time_ps),
+                drift: self.drift_at(ref_time_ps),
+            },
+            curv: self.curv,
+        }
+    }
+}
+
+/// `floor(x)` as an integer, without a libm call (baseline x86-64 has no rounding
+/// instruction, and this runs twice per remote tag). `x` must be within the i64 range.
+#[inline(always)]
+fn floor_i64(x: f64) -> i64 {
+    let i = x as i64;
+    i - i64::from(x < i as f64)
+}
+
+/// `ceil(x)` as an integer, like [`floor_i64`].
+#[inline(always)]
+fn ceil_i64(x: f64) -> i64 {
+    let i = x as i64;
+    i + i64::from(x > i as f64)
+}
+
+/// How far ahead [`advance`] skips in one step, and the size of its branch-free search.
+const STRIDE: usize = 16;
+
+/// First index at or after `start` whose tag is `>= target`.
+///
+/// The tracking hot loop calls this once per remote tag to move through the dense local
+/// stream: strides of 16 while the whole stride is below the target (rare: the local side
+/// has 3 to 20 tags per remote one), then a branch-free bisection of the last stride, so that
+/// the data-dependent exit costs no mispredicted branch.
+#[inline(always)]
+pub(crate) fn advance(tags: &[u64], start: usize, target: u64) -> usize {
+    let mut k = start;
+    while k + STRIDE < tags.len() && tags[k + STRIDE] < target {
+        k += STRIDE;
+    }
+    if k + STRIDE < tags.len() {
+        // The answer is in [k, k + STRIDE]; every tag before `base` is below the target.
+        let mut base = k;
+        let mut step = STRIDE / 2;
+        while step > 0 {
+            base += step * usize::from(tags[base + step - 1] < target);
+            step /= 2;
+        }
+        base + usize::from(tags[base] < target)
+    } else {
+        k + tags[k..].partition_point(|&t| t < target)
+    }
 }
 
 /// Calls `f(s_ps, e_ps)` for every tag pair of `dir` whose residual
-/// `e = T - line.at(s)` satisfies `|e| <= half_ps`, where `s` is the pair's B tag time.
+/// `e = T - curve.at(s)` satisfies `|e| <= half_ps`, where `T = t_remote - t_local` is the
+/// pair's time difference and `s` its B tag time.
 ///
-/// The loop always runs over the *remote* channel (sparse after channel loss) and gallops in
-/// the local one:
+/// The loop always runs over the *remote* channel (sparse after channel loss) and moves
+/// forward through the local one ([`advance`]):
 /// - AB: `remote` = B remote (s = its tag), `local` = A local;
 /// - BA: `remote` = A remote, `local` = B local (s = the local tag).
 ///
 /// Pairs are visited in increasing order of the remote tag. Only remote tags in
-/// `remote_range_ps` are used.
+/// `remote_range_ps` are used. All times stay integers until they are differences, so runs of
+/// any length keep sub-ps precision.
 pub(crate) fn scan<F: FnMut(i64, f64)>(
     dir: Direction,
     (remote, local): (&[u64], &[u64]),
-    line: &PeakLine,
+    curve: &Curve,
     half_ps: f64,
     (remote_lo_ps, remote_hi_ps): (i64, i64),
     mut f: F,
 ) {
-    let first = remote.partition_point(|&t| (t as i64) < remote_lo_ps);
-    let mut lo = 0usize;
-    let inv = 1.0 / (1.0 + line.drift);
-    for &r in &remote[first..] {
-        let r = r as i64;
-        if r >= remote_hi_ps {
-            break;
-        }
-        // The predicted local tag, as integer + fraction, and the half-width on the local axis.
-        let (ci, frac, half_local, scale) = match dir {
-            // a = s - T(s), s = r.
-            Direction::AB => {
-                let (ti, tf) = split(line.at(r));
-                // centre = r - ti - tf = (r - ti - 1) + (1 - tf)
-                if tf == 0.0 {
-                    (r - ti, 0.0, half_ps, -1.0)
-                } else {
-                    (r - ti - 1, 1.0 - tf, half_ps, -1.0)
+    let lo_r = remote_lo_ps.max(0) as u64;
+    let hi_r = remote_hi_ps.max(0) as u64;
+    let first = remote.partition_point(|&t| t < lo_r);
+    let last = first + remote[first..].partition_point(|&t| t < hi_r);
+    let remote = &remote[first..last];
+    let ref_ps = curve.line.ref_time_ps;
+    let (off, drift, curv) = (curve.line.offset_ps, curve.line.drift, curve.curv);
+    let mut k = 0usize;
+    match dir {
+        Direction::AB => {
+            for &r in remote {
+                // The local partner of r sits at r - T(r); the window is [r - T - h, r - T + h].
+                let u = (r as i64 - ref_ps) as f64;
+                let t = off + u * (drift + curv * u);
+                let lo_t = r as i64 - floor_i64(t + half_ps);
+                let hi_t = r as i64 - ceil_i64(t - half_ps);
+                k = advance(local, k, lo_t.max(0) as u64);
+                let mut j = k;
+                while j < local.len() && (local[j] as i64) <= hi_t {
+                    f(r as i64, (r as i64 - local[j] as i64) as f64 - t);
+                    j += 1;
                 }
             }
-            // a = s + T(s) solved for s: s = ref + (a - ref - T_ref) / (1 + drift).
-            Direction::BA => {
-                let x = ((r - line.ref_time_ps) as f64 - line.offset_ps) * inv;
-                let (xi, xf) = split(x);
-                (
-                    line.ref_time_ps + xi,
-                    xf,
-                    half_ps * inv.abs(),
-                    -(1.0 + line.drift),
-                )
+        }
+        Direction::BA => {
+            let inv = 1.0 / (1.0 + drift);
+            for &r in remote {
+                // The local partner solves l + T(l) = r: linear in u = l - ref, then one
+                // Newton step for the curvature.
+                let v = (r as i64 - ref_ps) as f64 - off;
+                let u0 = v * inv;
+                let slope = 1.0 + drift + 2.0 * curv * u0;
+                let u = u0 - curv * u0 * u0 / slope;
+                let h = half_ps / slope.abs();
+                let lo_t = ref_ps + ceil_i64(u - h);
+                let hi_t = ref_ps + floor_i64(u + h);
+                k = advance(local, k, lo_t.max(0) as u64);
+                let mut j = k;
+                while j < local.len() && (local[j] as i64) <= hi_t {
+                    let l = local[j] as i64;
+                    let ul = (l - ref_ps) as f64;
+                    f(l, (r as i64 - l) as f64 - (off + ul * (drift + curv * ul)));
+                    j += 1;
+                }
             }
-        };
-        let lo_t = ci + (frac - half_local).ceil() as i64;
-        let hi_t = ci + (frac + half_local).floor() as i64;
-        lo = gallop(local, lo, lo_t);
-        let mut k = lo;
-        while k < local.len() && (local[k] as i64) <= hi_t {
-            let l = local[k] as i64;
-            let e = scale * ((l - ci) as f64 - frac);
-            let s = match dir {
-                Direction::AB => r,
-                Direction::BA => l,
-            };
-            f(s, e);
-            k += 1;
         }
     }
 }
 
-/// A weighted straight-line fit of residuals against B time.
+/// A least-squares polynomial (degree 1 or 2) of residuals against B time.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) struct LineFit {
     /// Points used.
@@ -141,78 +203,262 @@ pub(crate) struct LineFit {
     pub mean_s_ps: f64,
     /// Fitted residual at `mean_s_ps`, in ps.
     pub intercept_ps: f64,
-    /// Fitted slope of the residual.
+    /// Fitted slope of the residual at `mean_s_ps`.
     pub slope: f64,
-    /// RMS of the points about the line, in ps.
+    /// Fitted curvature (`e = c0 + c1 u + curv u^2`, u from `mean_s_ps`), in 1/ps; 0 for a
+    /// straight line.
+    pub curv: f64,
+    /// RMS of the points about the fit, in ps.
     pub rms_ps: f64,
-    /// Sum of squared B-time deviations, in ps^2.
-    pub suu_ps2: f64,
+    /// For a straight line, a bound on the curvature it left out (the rejected parabola's
+    /// `|curv|` plus `CURVATURE_SIGNIFICANCE` standard errors), in 1/ps; else 0.
+    pub curv_bound: f64,
+    /// Covariance of `(c0, c1 * scale, curv * scale^2)`, scaled by `rms^2`.
+    cov: [[f64; 3]; 3],
+    /// Time scale of the normalised abscissa, in ps.
+    scale_ps: f64,
 }
 
-/// Least-squares line through `(s, e)` points with `|e - line| <= band`, trimmed iteratively:
-/// the band shrinks to `band_sigmas` times the RMS, but never below `min_band_ps`.
-/// Returns `None` when fewer than 3 points remain.
+impl LineFit {
+    fn basis(&self, s_ps: f64) -> [f64; 3] {
+        let x = (s_ps - self.mean_s_ps) / self.scale_ps;
+        [1.0, x, x * x]
+    }
+
+    fn quad_form(&self, v: [f64; 3]) -> f64 {
+        let mut q = 0.0;
+        for (i, vi) in v.iter().enumerate() {
+            for (j, vj) in v.iter().enumerate() {
+                q += vi * self.cov[i][j] * vj;
+            }
+        }
+        q.max(0.0)
+    }
+
+    /// Standard error of the fitted residual at B time `s_ps`, in ps.
+    pub fn value_sigma(&self, s_ps: f64) -> f64 {
+        self.quad_form(self.basis(s_ps)).sqrt()
+    }
+
+    /// Standard error of the fitted slope at B time `s_ps`.
+    pub fn slope_sigma(&self, s_ps: f64) -> f64 {
+        let [_, x, _] = self.basis(s_ps);
+        (self.quad_form([0.0, 1.0, 2.0 * x])).sqrt() / self.scale_ps
+    }
+
+    /// The fit's residual at B time `s_ps`, in ps.
+    pub fn value(&self, s_ps: f64) -> f64 {
+        let u = s_ps - self.mean_s_ps;
+        self.intercept_ps + u * (self.slope + self.curv * u)
+    }
+}
+
+/// A curvature is kept only when it stands this many standard errors from zero; otherwise a
+/// straight line is fitted, whose position error is smaller (by 1.5 at the centre of a
+/// uniform span).
+pub(crate) const CURVATURE_SIGNIFICANCE: f64 = 4.0;
+
+/// Inverts a symmetric positive-definite matrix of size `d` (2 or 3) in the top-left of `m`.
+fn invert(m: &[[f64; 3]; 3], d: usize) -> Option<[[f64; 3]; 3]> {
+    let mut out = [[0.0; 3]; 3];
+    if d == 2 {
+        let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
+        if det.abs() < 1e-300 || !det.is_finite() {
+            return None;
+        }
+        out[0][0] = m[1][1] / det;
+        out[1][1] = m[0][0] / det;
+        out[0][1] = -m[0][1] / det;
+        out[1][0] = out[0][1];
+        return Some(out);
+    }
+    let c = |i: usize, j: usize| {
+        let (r0, r1) = ((i + 1) % 3, (i + 2) % 3);
+        let (c0, c1) = ((j + 1) % 3, (j + 2) % 3);
+        m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0]
+    };
+    let det = m[0][0] * c(0, 0) + m[0][1] * c(0, 1) + m[0][2] * c(0, 2);
+    if det.abs() < 1e-300 || !det.is_finite() {
+        return None;
+    }
+    for (i, row) in out.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = c(j, i) / det;
+        }
+    }
+    Some(out)
+}
+
+/// Coefficients, unscaled covariance, weighted mean square residual and point count.
+type LsqSolution = ([f64; 3], [[f64; 3]; 3], f64, usize);
+
+/// Weighted least squares of `(s, e, w)` points on `[1, x, x^2][..d]`, `x = (s - mean)/scale`.
+/// Returns the coefficients, the unscaled covariance, the weighted mean square residual and
+/// the weight sum.
+fn poly_lsq(
+    points: impl Iterator<Item = (f64, f64, f64)> + Clone,
+    mean: f64,
+    scale: f64,
+    d: usize,
+) -> Option<LsqSolution> {
+    let mut m = [[0.0; 3]; 3];
+    let mut rhs = [0.0; 3];
+    let mut n = 0usize;
+    for (s, e, w) in points.clone() {
+        let x = (s - mean) / scale;
+        let v = [1.0, x, x * x];
+        for i in 0..d {
+            rhs[i] += w * v[i] * e;
+            for j in 0..d {
+                m[i][j] += w * v[i] * v[j];
+            }
+        }
+        n += 1;
+    }
+    if n <= d {
+        return None;
+    }
+    let inv = invert(&m, d)?;
+    let mut b = [0.0; 3];
+    for i in 0..d {
+        for j in 0..d {
+            b[i] += inv[i][j] * rhs[j];
+        }
+    }
+    let mut sr2 = 0.0;
+    for (s, e, w) in points {
+        let x = (s - mean) / scale;
+        let r = e - (b[0] + x * (b[1] + x * b[2]));
+        sr2 += w * r * r;
+    }
+    Some((b, inv, sr2 / (n - d) as f64, n))
+}
+
+/// Least-squares line (or parabola, when `curvature` allows and it is significant) through
+/// `(s, e)` points with `|e - fit| <= band`, trimmed iteratively: the band shrinks to
+/// `band_sigmas` times the RMS, but never below `min_band_ps`. Returns `None` when fewer than
+/// 3 points remain.
 pub(crate) fn trimmed_fit(
     points: &[(i64, f64)],
     start_band_ps: f64,
     band_sigmas: f64,
     min_band_ps: f64,
     iterations: usize,
+    curvature: bool,
 ) -> Option<LineFit> {
     let s0 = points.first()?.0;
-    let mut c = 0.0;
-    let mut d = 0.0;
-    let mut mean_u = 0.0;
     let mut band = start_band_ps;
-    let mut fit = None;
+    let mut fit: Option<LineFit> = None;
     for _ in 0..iterations {
-        let (mut n, mut su, mut se) = (0usize, 0.0, 0.0);
-        let keep = |u: f64, e: f64| (e - c - d * (u - mean_u)).abs() <= band;
-        for &(s, e) in points {
+        let keep = |&&(s, e): &&(i64, f64)| {
             let u = (s - s0) as f64;
-            if keep(u, e) {
-                n += 1;
-                su += u;
-                se += e;
-            }
+            let centre = fit.map_or(0.0, |f| f.value(u));
+            (e - centre).abs() <= band
+        };
+        let (mut n, mut su, mut smin, mut smax) = (0usize, 0.0, f64::INFINITY, f64::NEG_INFINITY);
+        for &(s, _) in points.iter().filter(keep) {
+            let u = (s - s0) as f64;
+            n += 1;
+            su += u;
+            smin = smin.min(u);
+            smax = smax.max(u);
         }
         if n < 3 {
-            return fit;
+            return fit.map(|f| LineFit {
+                mean_s_ps: f.mean_s_ps + s0 as f64,
+                ..f
+            });
         }
-        let mu = su / n as f64;
-        let me = se / n as f64;
-        let (mut suu, mut sue) = (0.0, 0.0);
-        for &(s, e) in points {
-            let u = (s - s0) as f64;
-            if keep(u, e) {
-                suu += (u - mu) * (u - mu);
-                sue += (u - mu) * (e - me);
+        let mean = su / n as f64;
+        let scale = ((smax - smin) / 2.0).max(1.0);
+        let kept = points
+            .iter()
+            .filter(keep)
+            .map(|&(s, e)| ((s - s0) as f64, e, 1.0));
+        let solve = |d: usize| poly_lsq(kept.clone(), mean, scale, d);
+        let mut sol = if curvature { solve(3) } else { None };
+        let mut curv_bound = 0.0;
+        if let Some((b, inv, ms, _)) = sol {
+            // Keep the curvature only when it is significant.
+            let sigma = (inv[2][2] * ms).sqrt();
+            if b[2].abs() < CURVATURE_SIGNIFICANCE * sigma {
+                sol = None;
+                curv_bound = (b[2].abs() + CURVATURE_SIGNIFICANCE * sigma) / (scale * scale);
             }
         }
-        let slope = if suu > 0.0 { sue / suu } else { 0.0 };
-        let mut sr2 = 0.0;
-        for &(s, e) in points {
-            let u = (s - s0) as f64;
-            if keep(u, e) {
-                let r = e - me - slope * (u - mu);
-                sr2 += r * r;
-            }
-        }
-        let rms = (sr2 / (n as f64 - 2.0).max(1.0)).sqrt();
-        c = me;
-        d = slope;
-        mean_u = mu;
-        band = (band_sigmas * rms).max(min_band_ps);
+        let Some((b, inv, ms, n)) = sol.or_else(|| solve(2)) else {
+            return fit.map(|f| LineFit {
+                mean_s_ps: f.mean_s_ps + s0 as f64,
+                ..f
+            });
+        };
+        let mut cov = inv;
+        cov.iter_mut().flatten().for_each(|c| *c *= ms);
+        let rms = ms.sqrt();
         fit = Some(LineFit {
             n,
-            mean_s_ps: s0 as f64 + mu,
-            intercept_ps: me,
-            slope,
+            mean_s_ps: mean,
+            intercept_ps: b[0],
+            slope: b[1] / scale,
+            curv: b[2] / (scale * scale),
             rms_ps: rms,
-            suu_ps2: suu,
+            curv_bound,
+            cov,
+            scale_ps: scale,
         });
+        band = (band_sigmas * rms).max(min_band_ps);
     }
-    fit
+    fit.map(|f| LineFit {
+        mean_s_ps: f.mean_s_ps + s0 as f64,
+        ..f
+    })
+}
+
+/// A weighted polynomial through `(s_ps, value, sigma)` points, degree 2 when `curvature`
+/// allows and the curvature is significant, else 1. The tracking loop's predictor.
+pub(crate) fn weighted_fit(points: &[(i64, f64, f64)], curvature: bool) -> Option<LineFit> {
+    let s0 = points.first()?.0;
+    let (mut sw, mut su, mut smin, mut smax) = (0.0, 0.0, f64::INFINITY, f64::NEG_INFINITY);
+    for &(s, _, sig) in points {
+        let u = (s - s0) as f64;
+        let w = 1.0 / (sig * sig).max(1e-12);
+        sw += w;
+        su += w * u;
+        smin = smin.min(u);
+        smax = smax.max(u);
+    }
+    let mean = su / sw;
+    let scale = ((smax - smin) / 2.0).max(1.0);
+    let pts = points.iter().map(|&(s, v, sig)| {
+        let u = (s - s0) as f64;
+        (u, v, 1.0 / (sig * sig).max(1e-12))
+    });
+    let mut sol = if curvature && points.len() >= 4 {
+        poly_lsq(pts.clone(), mean, scale, 3)
+    } else {
+        None
+    };
+    let mut curv_bound = 0.0;
+    if let Some((b, inv, _, _)) = sol {
+        // Weights are inverse variances, so the covariance needs no residual scale.
+        let sigma = inv[2][2].sqrt();
+        if b[2].abs() < CURVATURE_SIGNIFICANCE * sigma {
+            sol = None;
+            curv_bound = (b[2].abs() + CURVATURE_SIGNIFICANCE * sigma) / (scale * scale);
+        }
+    }
+    let (b, inv, _, n) = sol.or_else(|| poly_lsq(pts, mean, scale, 2))?;
+    Some(LineFit {
+        n,
+        mean_s_ps: mean + s0 as f64,
+        intercept_ps: b[0],
+        slope: b[1] / scale,
+        curv: b[2] / (scale * scale),
+        rms_ps: 1.0,
+        curv_bound,
+        cov: inv,
+        scale_ps: scale,
+    })
 }
 
 #[cfg(test)]
@@ -220,13 +466,40 @@ mod tests {
     use super::*;
 
     #[test]
-    fn gallop_finds_lower_bound() {
-        let tags: Vec<u64> = (0..1000).map(|i| i * 10).collect();
-        for target in [-5i64, 0, 1, 9, 10, 11, 555, 9990, 9991, 20000] {
-            let want = tags.partition_point(|&t| (t as i64) < target);
-            for start in [0usize, 3, want.min(999)] {
-                if start <= want {
-                    assert_eq!(gallop(&tags, start, target), want, "target {target}");
+    fn integer_floor_and_ceil_match_libm() {
+        for x in [
+            -2.5,
+            -2.0,
+            -1e-9,
+            0.0,
+            1e-9,
+            0.5,
+            1.0,
+            7.999,
+            1e15 + 0.5,
+            -1e15 - 0.5,
+        ] {
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+            assert_eq!(ceil_i64(x), x.ceil() as i64, "{x}");
+        }
+    }
+
+    #[test]
+    fn advance_finds_lower_bound() {
+        // Repeated values and uneven gaps, so that every branch of the search is taken.
+        let tags: Vec<u64> = (0..1000u64).map(|i| (i * 10 + i % 7) / 3).collect();
+        let mut tags2 = tags.clone();
+        tags2.extend([tags[999]; 40]);
+        for tags in [&tags, &tags2] {
+            for target in 0..tags[tags.len() - 1] + 20 {
+                let want = tags.partition_point(|&t| t < target);
+                for start in [
+                    0usize,
+                    want.saturating_sub(1),
+                    want.saturating_sub(17),
+                    want,
+                ] {
+                    assert_eq!(advance(tags, start, target), want, "target {target}");
                 }
             }
         }
@@ -249,7 +522,7 @@ mod tests {
         scan(
             Direction::AB,
             (&b, &a_for_ab),
-            &line,
+            &Curve::straight(line),
             1.0,
             (0, i64::MAX),
             |_, e| {
@@ -266,7 +539,7 @@ mod tests {
         scan(
             Direction::BA,
             (&a_remote, &b),
-            &line,
+            &Curve::straight(line),
             1.0,
             (0, i64::MAX),
             |s, e| {

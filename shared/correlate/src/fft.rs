@@ -35,6 +35,11 @@ impl Folder {
         }
     }
 
+    /// The FFT length, in bins.
+    pub(crate) fn len(&self) -> usize {
+        self.n
+    }
+
     /// Changes the bin width (the FFT length stays).
     pub(crate) fn set_bin_ps(&mut self, bin_ps: i64) {
         self.bin_ps = bin_ps;
@@ -47,12 +52,44 @@ impl Folder {
     /// Folds times `t` (ps, relative to the fold origin, any sign) modulo the period into bins
     /// and returns their spectrum.
     pub(crate) fn spectrum(&mut self, times: impl Iterator<Item = i64>) -> Vec<Complex<f64>> {
+        self.fill(times);
+        self.transform()
+    }
+
+    /// Like [`Folder::spectrum`], for times that fill the window `[0, window_ps)`, with the
+    /// window's mean count per bin subtracted inside it.
+    ///
+    /// Without this, the correlation of a dense window with a dense other side carries that
+    /// side's sliding-window count fluctuations (`mean / sqrt(count in window)`, slow in the
+    /// lag), which on a 5e6 /s local detector are larger than the Poisson noise of the bins
+    /// and halve the peak's significance. A zero-mean window correlates to zero with any
+    /// constant rate, so only the bin-scale noise is left.
+    pub(crate) fn spectrum_flattened(
+        &mut self,
+        times: impl Iterator<Item = i64>,
+        window_ps: i64,
+    ) -> Vec<Complex<f64>> {
+        let count = self.fill(times);
+        let bins = ((window_ps / self.bin_ps).max(1) as usize).min(self.n);
+        let mean = count as f64 / bins as f64;
+        self.hist[..bins].iter_mut().for_each(|h| *h -= mean);
+        self.transform()
+    }
+
+    /// Folds `times` into the histogram; returns how many there were.
+    fn fill(&mut self, times: impl Iterator<Item = i64>) -> usize {
         self.hist.iter_mut().for_each(|h| *h = 0.0);
         let period = self.period_ps();
+        let mut count = 0;
         for t in times {
             let k = (t.rem_euclid(period) / self.bin_ps) as usize;
             self.hist[k] += 1.0;
+            count += 1;
         }
+        count
+    }
+
+    fn transform(&mut self) -> Vec<Complex<f64>> {
         let mut spec = self.forward.make_output_vec();
         // The planner's own lengths always match, so this cannot fail.
         let _ = self

@@ -5,7 +5,8 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 /// Parameters of the synthetic link. A's clock is true time; `t_B = t_A + delta(t)` with
-/// `delta(t) = delta0 + y t`. Light time is `light_ps + v/c t` in both directions.
+/// `delta(t) = delta0 + y t`. Light time, taken at emission, is `light_ps + v/c u + a/(2c) u^2`
+/// in both directions (`u` from `start_ps`).
 #[derive(Clone, Debug)]
 pub(crate) struct Link {
     pub duration_ps: u64,
@@ -19,6 +20,14 @@ pub(crate) struct Link {
     pub freq_offset: f64,
     pub light_ps: f64,
     pub range_rate_mps: f64,
+    /// Pairs born at B, per s; `None` means `pair_rate_hz` (which then counts A's births).
+    pub pair_rate_ba_hz: Option<f64>,
+    /// Singles on A's remote detector; `None` means `remote_singles_hz` (B's remote).
+    pub a_remote_singles_hz: Option<f64>,
+    /// Range acceleration: light time `light_ps + v/c u + a/(2c) u^2`, `u` from `start_ps`.
+    pub range_accel_mps2: f64,
+    /// Detector dead time, applied per channel after jitter, in ps (0: none).
+    pub dead_time_ps: f64,
 }
 
 impl Default for Link {
@@ -35,6 +44,10 @@ impl Default for Link {
             freq_offset: 0.0,
             light_ps: 5_000_000.0,
             range_rate_mps: 0.0,
+            pair_rate_ba_hz: None,
+            a_remote_singles_hz: None,
+            range_accel_mps2: 0.0,
+            dead_time_ps: 0.0,
         }
     }
 }
@@ -70,15 +83,33 @@ impl Link {
         self.delta0_ps + self.freq_offset * t_a_ps
     }
 
-    fn light(&self, t_ps: f64) -> f64 {
+    /// Light time for a photon emitted at true time `t_ps`, in ps.
+    pub fn light(&self, t_ps: f64) -> f64 {
+        let u = t_ps - self.start_ps as f64;
+        let c = crate::SPEED_OF_LIGHT_MPS;
         self.light_ps
-            + self.range_rate_mps / crate::SPEED_OF_LIGHT_MPS * (t_ps - self.start_ps as f64)
+            + self.range_rate_mps / c * u
+            + self.range_accel_mps2 / (2.0 * c) * u * u * 1e-12
     }
 
     /// True delta at B time `s_ps`.
     pub fn delta_at_b(&self, s_ps: f64) -> f64 {
         let t = (s_ps - self.delta0_ps) / (1.0 + self.freq_offset);
         self.delta_at_a(t)
+    }
+
+    /// The true peak positions `(T_AB, T_BA)` at B tag time `s_ps` (model.md section 1),
+    /// including this link's non-reciprocity (light time taken at emission).
+    pub fn peaks_at_b(&self, s_ps: f64) -> (f64, f64) {
+        // c_AB: B receives at s; A emitted (and tagged) at t with t + light(t) = arrive.
+        let arrive = (s_ps - self.delta0_ps) / (1.0 + self.freq_offset);
+        let mut t = arrive - self.light_ps;
+        for _ in 0..4 {
+            t = arrive - self.light(t);
+        }
+        // c_BA: B emits at s (true time e), A receives at e + light(e).
+        let e = (s_ps - self.delta0_ps) / (1.0 + self.freq_offset);
+        (s_ps - t, e + self.light(e) - s_ps)
     }
 
     pub fn generate(&self, seed: u64) -> Streams {
@@ -98,7 +129,8 @@ impl Link {
         }
         // Pairs born at B (true time t): local on B's clock, remote at A at t + light.
         births.clear();
-        poisson_times(&mut rng, self.pair_rate_hz, lo, hi, &mut births);
+        let ba_rate = self.pair_rate_ba_hz.unwrap_or(self.pair_rate_hz);
+        poisson_times(&mut rng, ba_rate, lo, hi, &mut births);
         for &t in &births {
             bl.push(t + self.delta_at_a(t) + self.jitter_b_ps * gauss(&mut rng));
             ar.push(t + self.light(t) + self.jitter_a_ps * gauss(&mut rng));
@@ -106,11 +138,23 @@ impl Link {
         let pad = 2.0 * self.light_ps.abs() + 2.0 * self.delta0_ps.abs();
         poisson_times(&mut rng, self.local_singles_hz, lo, hi, &mut al);
         poisson_times(&mut rng, self.local_singles_hz, lo, hi + pad, &mut bl);
-        poisson_times(&mut rng, self.remote_singles_hz, lo, hi + pad, &mut ar);
+        let ar_singles = self.a_remote_singles_hz.unwrap_or(self.remote_singles_hz);
+        poisson_times(&mut rng, ar_singles, lo, hi + pad, &mut ar);
         poisson_times(&mut rng, self.remote_singles_hz, lo, hi + pad, &mut br);
         let fin = |v: Vec<f64>| {
             let mut v: Vec<u64> = v.into_iter().map(|t| t.round().max(0.0) as u64).collect();
             v.sort_unstable();
+            if self.dead_time_ps > 0.0 {
+                let dead = self.dead_time_ps as u64;
+                let mut last: Option<u64> = None;
+                v.retain(|&t| {
+                    let live = last.is_none_or(|l| t >= l + dead);
+                    if live {
+                        last = Some(t);
+                    }
+                    live
+                });
+            }
             v
         };
         Streams {

@@ -14,7 +14,11 @@ fn correlate_depends_on_neither_sky_nor_photons() {
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()
         .expect("run cargo metadata");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let meta: serde_json::Value = serde_json::from_slice(&out.stdout).expect("metadata JSON");
     let name_of: HashMap<&str, &str> = meta["packages"]
         .as_array()
@@ -49,8 +53,14 @@ fn correlate_depends_on_neither_sky_nor_photons() {
         }
     }
     let names: HashSet<&str> = seen.iter().map(|id| name_of[id]).collect();
-    assert!(names.contains("realfft"), "the walk found the FFT crate: {names:?}");
+    assert!(
+        names.contains("realfft"),
+        "the walk found the FFT crate: {names:?}"
+    );
     for forbidden in ["skyclock-sky", "skyclock-photons", "skyclock-experiments"] {
-        assert!(!names.contains(forbidden), "skyclock-correlate reaches {forbidden}");
+        assert!(
+            !names.contains(forbidden),
+            "skyclock-correlate reaches {forbidden}"
+        );
     }
 }

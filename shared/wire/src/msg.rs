@@ -1,0 +1,329 @@
+//! The message types of the pipeline, each `#[repr(C)]` + [`ZeroCopySend`] with a stable,
+//! versioned `type_name`: both sides of a service must agree on it, or `open` fails with
+//! `IncompatibleTypes`. Bump the `.vN` suffix whenever a layout changes.
+//!
+//! Padding is explicit (`reserved_*` fields, always zero), so that the layout is the same on
+//! every target and no uninitialised byte crosses a process boundary. Enums travel as their
+//! `u8` code; the typed accessors return an error for an unknown code.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::error::CodeError;
+use crate::ids::{code_enum, Channel, LinkId, Party, RunId};
+
+/// The user header of a timestamp batch; the payload is a `[u64]` slice of `count` sorted
+/// picosecond timestamps of one channel of one party, on that party's clock.
+///
+/// Loss accounting: within one `epoch`, `sequence` counts up by one per published batch from 0;
+/// a jump is a gap of the batches in between. A producer that restarts picks a new epoch.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("skyclock.BatchHeader.v1")]
+#[repr(C)]
+pub struct BatchHeader {
+    /// The run this batch belongs to.
+    pub run_id: RunId,
+    /// The link this batch belongs to.
+    pub link_id: LinkId,
+    /// The producer's stream epoch: a value that differs for every start of a producer
+    /// (for example its start time in ns on `CLOCK_REALTIME`).
+    pub epoch: u64,
+    /// The batch's sequence number within its epoch, from 0.
+    pub sequence: u64,
+    /// The first (smallest) timestamp of the payload, ps; 0 when `count` is 0.
+    pub first_ps: u64,
+    /// The last (largest) timestamp of the payload, ps; 0 when `count` is 0.
+    pub last_ps: u64,
+    /// The number of timestamps in the payload (equal to the slice length).
+    pub count: u64,
+    /// When the batch was sent, ns on the host's `CLOCK_MONOTONIC` (comparable across
+    /// processes of one host, not across hosts).
+    pub publish_time_ns: u64,
+    /// The party, as a [`Party`] code.
+    pub party: u8,
+    /// The channel, as a [`Channel`] code.
+    pub channel: u8,
+    /// Explicit padding; always zero.
+    pub reserved_0: [u8; 6],
+}
+
+impl BatchHeader {
+    /// The party, or an error for an unknown code.
+    pub fn party(&self) -> Result<Party, CodeError> {
+        Party::from_code(self.party)
+    }
+
+    /// The channel, or an error for an unknown code.
+    pub fn channel(&self) -> Result<Channel, CodeError> {
+        Channel::from_code(self.channel)
+    }
+}
+
+/// The encoding of an infinite predicted t_bin in [`LinkStateMsg::t_bin_ps`]: no finite
+/// timing precision is reachable (for example the link is not visible, or carries no pairs).
+pub const T_BIN_INFINITE_PS: f64 = f64::INFINITY;
+
+/// A predicted link state from the geometry service, at one sim time.
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("skyclock.LinkStateMsg.v1")]
+#[repr(C)]
+pub struct LinkStateMsg {
+    /// The link.
+    pub link_id: LinkId,
+    /// The sim time the state holds at, ps since the scenario epoch (true time, not a node's
+    /// clock). Subscribers pick and interpolate states by this time, never by arrival.
+    pub sim_time_ps: u64,
+    /// Range between the two nodes, m.
+    pub range_m: f64,
+    /// Range rate, m/s; positive when the nodes move apart.
+    pub range_rate_mps: f64,
+    /// Non-reciprocity of the link, `(T_AB - T_BA)/2` beyond the clock offset, ps.
+    pub nonreciprocity_ps: f64,
+    /// Channel transmission from A to B, in [0, 1].
+    pub transmission_ab: f64,
+    /// Channel transmission from B to A, in [0, 1].
+    pub transmission_ba: f64,
+    /// Detection efficiency of A's local detector, in [0, 1].
+    pub kappa_a_local: f64,
+    /// Detection efficiency of A's remote detector, in [0, 1].
+    pub kappa_a_remote: f64,
+    /// Detection efficiency of B's local detector, in [0, 1].
+    pub kappa_b_local: f64,
+    /// Detection efficiency of B's remote detector, in [0, 1].
+    pub kappa_b_remote: f64,
+    /// Predicted t_bin (the timing precision reachable in one bin), ps;
+    /// [`T_BIN_INFINITE_PS`] (+infinity) when none is reachable. Never NaN.
+    pub t_bin_ps: f64,
+    /// 1 when the nodes see each other, 0 when not (a `u8`, since `bool` has invalid bit
+    /// patterns that shared memory cannot rule out).
+    pub visible: u8,
+    /// Explicit padding; always zero.
+    pub reserved_0: [u8; 7],
+}
+
+impl LinkStateMsg {
+    /// Whether the nodes see each other (any non-zero `visible`).
+    pub fn is_visible(&self) -> bool {
+        self.visible != 0
+    }
+
+    /// The predicted t_bin in ps, or `None` when it is infinite.
+    pub fn t_bin(&self) -> Option<f64> {
+        self.t_bin_ps.is_finite().then_some(self.t_bin_ps)
+    }
+
+    /// Encodes an optional t_bin (ps): `None` becomes [`T_BIN_INFINITE_PS`].
+    pub fn encode_t_bin(t_bin_ps: Option<f64>) -> f64 {
+        t_bin_ps.unwrap_or(T_BIN_INFINITE_PS)
+    }
+}
+
+code_enum!(
+    /// The state of the correlator for one interval, as carried in
+    /// [`SyncEstimateMsg::status`].
+    SyncStatus, "sync status" {
+        /// `searching` (0): collecting data for an acquisition; no estimate yet.
+        Searching = 0, "searching";
+        /// `locked` (1): tracking a lock; the numbers are valid.
+        Locked = 1, "locked";
+        /// `lost` (2): tracking, but the peak fell below the lock significance.
+        Lost = 2, "lost";
+        /// `failed` (3): an acquisition over the span ending with this interval failed.
+        Failed = 3, "failed";
+    }
+);
+
+code_enum!(
+    /// Why an interval has the status it has, as carried in [`SyncEstimateMsg::reason`].
+    SyncReason, "sync reason" {
+        /// `none` (0): no reason; the interval is locked.
+        None = 0, "none";
+        /// `acquiring` (1): part of an acquisition span that is still collecting data.
+        Acquiring = 1, "acquiring";
+        /// `no_significant_peak` (2): no correlation peak reached the acquisition threshold.
+        NoSignificantPeak = 2, "no_significant_peak";
+        /// `ambiguous_peak` (3): a second, separate peak came too close to the best one.
+        AmbiguousPeak = 3, "ambiguous_peak";
+        /// `too_few_events` (4): a channel had too few tags, or the peak too few coincidences.
+        TooFewEvents = 4, "too_few_events";
+        /// `resolution_out_of_range` (5): the peak could not be refined to a width within the
+        /// limit.
+        ResolutionOutOfRange = 5, "resolution_out_of_range";
+        /// `significance_dropped` (6): while tracking, the peak fell below the lock
+        /// significance.
+        SignificanceDropped = 6, "significance_dropped";
+    }
+);
+
+/// One sync estimate of the correlator, on the fixed grid of B's clock.
+///
+/// The link quantities (`delta_ps` to `range_rate_mps`) are NaN unless `status` is
+/// [`SyncStatus::Locked`].
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("skyclock.SyncEstimateMsg.v1")]
+#[repr(C)]
+pub struct SyncEstimateMsg {
+    /// The link.
+    pub link_id: LinkId,
+    /// Index of the grid interval (0 starts at the grid origin).
+    pub interval: u64,
+    /// Reference time on B's clock: the interval's centre, ps.
+    pub reference_time_ps: u64,
+    /// Clock offset `delta = (T_AB - T_BA)/2 - nonreciprocity`, delays removed, ps.
+    pub delta_ps: f64,
+    /// Round trip `T_AB + T_BA`, delays removed, ps.
+    pub round_trip_ps: f64,
+    /// Standard error of `delta_ps`, ps.
+    pub sigma_ps: f64,
+    /// Fractional frequency offset of B's clock against A's (dimensionless).
+    pub freq_offset: f64,
+    /// Range rate from the peaks' drifts, m/s.
+    pub range_rate_mps: f64,
+    /// The weaker direction's peak significance (dimensionless; 0 when nothing was measured).
+    pub significance: f64,
+    /// Coincidences counted in the windows of both directions.
+    pub coincidences: u64,
+    /// Estimated accidental coincidences among them.
+    pub accidentals: f64,
+    /// The non-reciprocity that was subtracted from delta, ps.
+    pub nonreciprocity_ps: f64,
+    /// The delay correction that was subtracted from delta, ps.
+    pub delay_correction_ps: f64,
+    /// The delay correction that was subtracted from the round trip, ps.
+    pub round_trip_delay_correction_ps: f64,
+    /// The status, as a [`SyncStatus`] code.
+    pub status: u8,
+    /// The reason, as a [`SyncReason`] code ([`SyncReason::None`] when locked).
+    pub reason: u8,
+    /// Explicit padding; always zero.
+    pub reserved_0: [u8; 6],
+}
+
+impl SyncEstimateMsg {
+    /// The status, or an error for an unknown code.
+    pub fn status(&self) -> Result<SyncStatus, CodeError> {
+        SyncStatus::from_code(self.status)
+    }
+
+    /// The reason, or an error for an unknown code.
+    pub fn reason(&self) -> Result<SyncReason, CodeError> {
+        SyncReason::from_code(self.reason)
+    }
+}
+
+/// The emulator's truth for one link at one time, published by B's source on its own service.
+/// Only the reporting side subscribes to it; the correlator never opens it.
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("skyclock.TruthMsg.v1")]
+#[repr(C)]
+pub struct TruthMsg {
+    /// The link.
+    pub link_id: LinkId,
+    /// The time on B's clock the truth holds at, ps.
+    pub b_time_ps: u64,
+    /// The true clock offset delta, ps.
+    pub delta_ps: f64,
+    /// The true A to B time of flight plus clock offset, `T_AB`, ps.
+    pub t_ab_ps: f64,
+    /// The true B to A time of flight minus clock offset, `T_BA`, ps.
+    pub t_ba_ps: f64,
+    /// The true range rate, m/s.
+    pub range_rate_mps: f64,
+    /// The true non-reciprocity, ps.
+    pub nonreciprocity_ps: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use iceoryx2::prelude::ZeroCopySend;
+
+    #[test]
+    fn status_and_reason_codes_and_names_round_trip() {
+        for &s in SyncStatus::ALL {
+            assert_eq!(SyncStatus::from_code(s.code()).unwrap(), s);
+            assert_eq!(SyncStatus::from_name(s.name()).unwrap(), s);
+        }
+        for &r in SyncReason::ALL {
+            assert_eq!(SyncReason::from_code(r.code()).unwrap(), r);
+            assert_eq!(r.to_string().parse::<SyncReason>().unwrap(), r);
+        }
+        assert!(SyncStatus::from_code(4).is_err());
+        assert!(SyncReason::from_code(7).is_err());
+        assert!(SyncReason::from_name("Acquiring").is_err());
+    }
+
+    #[test]
+    fn codes_are_the_documented_numbers() {
+        let status: Vec<_> = SyncStatus::ALL
+            .iter()
+            .map(|s| (s.code(), s.name()))
+            .collect();
+        assert_eq!(
+            status,
+            [(0, "searching"), (1, "locked"), (2, "lost"), (3, "failed")]
+        );
+        let reason: Vec<_> = SyncReason::ALL
+            .iter()
+            .map(|r| (r.code(), r.name()))
+            .collect();
+        assert_eq!(
+            reason,
+            [
+                (0, "none"),
+                (1, "acquiring"),
+                (2, "no_significant_peak"),
+                (3, "ambiguous_peak"),
+                (4, "too_few_events"),
+                (5, "resolution_out_of_range"),
+                (6, "significance_dropped"),
+            ]
+        );
+    }
+
+    #[test]
+    fn layouts_have_no_implicit_padding() {
+        // Sum of the field sizes equals the struct size: no hidden, uninitialised bytes.
+        assert_eq!(core::mem::size_of::<BatchHeader>(), 32 + 32 + 6 * 8 + 8);
+        assert_eq!(core::mem::size_of::<LinkStateMsg>(), 32 + 8 + 10 * 8 + 8);
+        assert_eq!(
+            core::mem::size_of::<SyncEstimateMsg>(),
+            32 + 2 * 8 + 11 * 8 + 8
+        );
+        assert_eq!(core::mem::size_of::<TruthMsg>(), 32 + 6 * 8);
+    }
+
+    #[test]
+    fn type_names_are_stable() {
+        // SAFETY: `type_name` is unsafe only because a wrong name breaks type checks between
+        // processes; reading it is harmless.
+        let names = unsafe {
+            [
+                BatchHeader::type_name(),
+                LinkStateMsg::type_name(),
+                SyncEstimateMsg::type_name(),
+                TruthMsg::type_name(),
+            ]
+        };
+        assert_eq!(
+            names,
+            [
+                "skyclock.BatchHeader.v1",
+                "skyclock.LinkStateMsg.v1",
+                "skyclock.SyncEstimateMsg.v1",
+                "skyclock.TruthMsg.v1"
+            ]
+        );
+    }
+
+    #[test]
+    fn t_bin_infinity_is_encoded_explicitly() {
+        let mut m = LinkStateMsg {
+            t_bin_ps: LinkStateMsg::encode_t_bin(None),
+            ..Default::default()
+        };
+        assert_eq!(m.t_bin(), None);
+        assert_eq!(m.t_bin_ps, T_BIN_INFINITE_PS);
+        m.t_bin_ps = LinkStateMsg::encode_t_bin(Some(250.0));
+        assert_eq!(m.t_bin(), Some(250.0));
+    }
+}

@@ -1,0 +1,153 @@
+//! The one service-name scheme of skyclock. Every name starts with `skyclock/<run>/`, so two
+//! runs on one host never share a service:
+//!
+//! | service | name | payload |
+//! |---|---|---|
+//! | timestamp batches | `skyclock/<run>/link/<link>/<party>/<channel>` | `[u64]` + [`BatchHeader`](crate::BatchHeader) |
+//! | predicted link states, all links | `skyclock/<run>/link-state` | [`LinkStateMsg`](crate::LinkStateMsg) |
+//! | sync estimates of one link | `skyclock/<run>/estimates/<link>` | [`SyncEstimateMsg`](crate::SyncEstimateMsg) |
+//! | emulator truth of one link | `skyclock/<run>/truth/<link>` | [`TruthMsg`](crate::TruthMsg) |
+//!
+//! `<party>` is `a` or `b` and `<channel>` is `local` or `remote` (their
+//! [`name`](crate::Party::name)s). Run and link ids follow [`validate_id`](crate::validate_id).
+//! Each publish-subscribe service has an event service of the same name, on which publishers
+//! notify after sending so that subscribers can sleep in a WaitSet.
+
+use iceoryx2::prelude::ServiceName;
+
+use crate::error::NameError;
+use crate::ids::{Channel, LinkId, Party, RunId};
+
+/// The first component of every skyclock service name.
+pub const PREFIX: &str = "skyclock";
+
+fn id_str<'a>(what: &'static str, s: Result<&'a str, NameError>) -> Result<&'a str, NameError> {
+    s.map_err(|e| match e {
+        NameError::BadLength { len, max, .. } => NameError::BadLength { what, len, max },
+        NameError::BadCharacter { at, found, .. } => NameError::BadCharacter { what, at, found },
+        other => other,
+    })
+}
+
+/// The name of the batch service of one party's channel on one link:
+/// `skyclock/<run>/link/<link>/<party>/<channel>`.
+pub fn batch(
+    run: &RunId,
+    link: &LinkId,
+    party: Party,
+    channel: Channel,
+) -> Result<String, NameError> {
+    Ok(format!(
+        "{PREFIX}/{}/link/{}/{}/{}",
+        id_str("run id", run.as_str())?,
+        id_str("link id", link.as_str())?,
+        party.name(),
+        channel.name()
+    ))
+}
+
+/// The name of the link-state service of a run (all links on one service):
+/// `skyclock/<run>/link-state`.
+pub fn link_state(run: &RunId) -> Result<String, NameError> {
+    Ok(format!(
+        "{PREFIX}/{}/link-state",
+        id_str("run id", run.as_str())?
+    ))
+}
+
+/// The name of the sync-estimate service of one link: `skyclock/<run>/estimates/<link>`.
+pub fn estimates(run: &RunId, link: &LinkId) -> Result<String, NameError> {
+    Ok(format!(
+        "{PREFIX}/{}/estimates/{}",
+        id_str("run id", run.as_str())?,
+        id_str("link id", link.as_str())?
+    ))
+}
+
+/// The name of the truth service of one link: `skyclock/<run>/truth/<link>`.
+pub fn truth(run: &RunId, link: &LinkId) -> Result<String, NameError> {
+    Ok(format!(
+        "{PREFIX}/{}/truth/{}",
+        id_str("run id", run.as_str())?,
+        id_str("link id", link.as_str())?
+    ))
+}
+
+/// Converts a built name into iceoryx2's [`ServiceName`].
+pub fn service_name(name: &str) -> Result<ServiceName, NameError> {
+    ServiceName::new(name).map_err(|e| NameError::Rejected {
+        name: name.to_owned(),
+        reason: format!("{e:?}"),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ids::LABEL_CAPACITY;
+
+    fn run() -> RunId {
+        RunId::new("r42").unwrap()
+    }
+
+    fn link() -> LinkId {
+        LinkId::new("gs0-sat12").unwrap()
+    }
+
+    #[test]
+    fn names_follow_the_documented_scheme() {
+        assert_eq!(
+            batch(&run(), &link(), Party::A, Channel::Local).unwrap(),
+            "skyclock/r42/link/gs0-sat12/a/local"
+        );
+        assert_eq!(
+            batch(&run(), &link(), Party::B, Channel::Remote).unwrap(),
+            "skyclock/r42/link/gs0-sat12/b/remote"
+        );
+        assert_eq!(link_state(&run()).unwrap(), "skyclock/r42/link-state");
+        assert_eq!(
+            estimates(&run(), &link()).unwrap(),
+            "skyclock/r42/estimates/gs0-sat12"
+        );
+        assert_eq!(
+            truth(&run(), &link()).unwrap(),
+            "skyclock/r42/truth/gs0-sat12"
+        );
+    }
+
+    #[test]
+    fn the_four_streams_of_a_link_and_two_runs_never_share_a_name() {
+        let mut names = Vec::new();
+        for r in ["r1", "r2"] {
+            let r = RunId::new(r).unwrap();
+            for &p in Party::ALL {
+                for &c in Channel::ALL {
+                    names.push(batch(&r, &link(), p, c).unwrap());
+                }
+            }
+            names.push(link_state(&r).unwrap());
+            names.push(estimates(&r, &link()).unwrap());
+            names.push(truth(&r, &link()).unwrap());
+        }
+        let n = names.len();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), n);
+    }
+
+    #[test]
+    fn the_longest_names_are_accepted_by_iceoryx2() {
+        let r = RunId::new(&"r".repeat(LABEL_CAPACITY)).unwrap();
+        let l = LinkId::new(&"l".repeat(LABEL_CAPACITY)).unwrap();
+        let name = batch(&r, &l, Party::B, Channel::Remote).unwrap();
+        assert_eq!(service_name(&name).unwrap().as_str(), name);
+    }
+
+    #[test]
+    fn iceoryx2_reserved_prefix_is_rejected() {
+        assert!(matches!(
+            service_name("iox2://x"),
+            Err(NameError::Rejected { .. })
+        ));
+    }
+}

@@ -7,6 +7,7 @@
 mod common;
 mod fom;
 mod link;
+mod nmin;
 mod paper;
 mod plot;
 mod shadow;
@@ -41,6 +42,9 @@ enum Command {
     /// Emulate one ground-to-satellite link at one moment, correlate with no prior on the
     /// offset, and print the truth next to the estimate and the predicted t_bin.
     Link(link::Args),
+    /// The paper's N_min measured on emulated photons: acquisition time and precision over an
+    /// (eta, v_rad) sweep, with motion compensation off and on, as CSV, JSON and PNG.
+    Nmin(nmin::Args),
     /// The paper's tables (arXiv:2311.11155 Tables 1 and 2) next to skyclock's computed values.
     Paper(paper::Args),
     /// Prints a scenario as TOML with every field and its value (a starting point for a file).
@@ -55,6 +59,7 @@ fn main() -> std::process::ExitCode {
         Command::Shadow(a) => shadow::run(a),
         Command::Paper(a) => paper::run(a),
         Command::Link(a) => link::run(a),
+        Command::Nmin(a) => nmin::run(a),
         Command::Scenario(a) => common::print_scenario(a),
     };
     match result {

@@ -8,6 +8,7 @@
 #![deny(missing_docs)]
 
 pub mod link;
+pub mod nmin;
 pub mod track;
 
 pub use link::{run_link, ExperimentError, LinkExperiment, LinkOutcome, LinkReport};

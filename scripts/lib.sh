@@ -25,3 +25,16 @@ build_release() {
 }
 
 SKYCLOCK_BIN="$CARGO_TARGET_DIR/release/skyclock"
+
+# The process set: sources, geometry, correlator, and the launch script's helper.
+SKYCLOCK_SERVICES=(skyclock-source skyclock-geometry skyclock-correlator skyclock-ctl)
+SKYCLOCK_BIN_DIR="$CARGO_TARGET_DIR/release"
+
+# Builds the service binaries (release); the tests run them too.
+build_services() {
+  need_toolchain
+  local pkgs=()
+  for s in "${SKYCLOCK_SERVICES[@]}"; do pkgs+=(-p "$s"); done
+  say "building the services (cargo build --release --locked ${pkgs[*]})"
+  (cd "$SKYCLOCK_ROOT" && cargo build --release --locked "${pkgs[@]}")
+}

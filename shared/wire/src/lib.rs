@@ -20,6 +20,7 @@
 //! ```
 #![deny(missing_docs)]
 
+pub mod clock;
 pub mod error;
 pub mod ids;
 pub mod msg;

@@ -1,0 +1,636 @@
+//! `skyclock-correlator`: subscribes to both parties' four batch streams of each link and to
+//! the predicted link states, feeds them to the streaming correlator (through
+//! `skyclock_pipeline::feed`), publishes the sync estimates, writes them as CSV, and keeps
+//! latency histograms. It knows only timestamps and predicted numbers: it never opens a truth
+//! service, and does not depend on the emulator or the sky model.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use serde_json::{json, Value};
+use skyclock_correlate::{AcquireParams, AuxSample, CorrelatorParams};
+use skyclock_pipeline::convert::{estimate_msg, STREAMS};
+use skyclock_pipeline::feed::LinkFeed;
+use skyclock_pipeline::latency::{Latencies, Latency};
+use skyclock_pipeline::sequence::Arrival;
+use skyclock_wire::clock::monotonic_ns;
+use skyclock_wire::ports::{
+    batch_subscriber, create_node, message_publisher, message_subscriber, open_batch_service,
+    open_message_service, open_wakeup_service, BatchService, BatchSubscriber, DiscardCounter, Ipc,
+};
+use skyclock_wire::qos::{EventQos, PubSubQos, BACKPRESSURE_DEADLINE};
+use skyclock_wire::{
+    names, BatchHeader, Channel, LinkId, LinkStateMsg, Party, RunId, SyncEstimateMsg,
+};
+use tracing::{info, warn};
+
+/// Correlates the links of a run live, over iceoryx2.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about = None)]
+struct Args {
+    /// Run id: the namespace of every service name.
+    #[arg(long)]
+    run_id: String,
+    /// Link ids to correlate, comma-separated or repeated.
+    #[arg(long = "links", value_delimiter = ',', default_value = "ny-0-3")]
+    links: Vec<String>,
+    /// The grid interval on B's clock, ms: one estimate per interval (sources' --interval-ms).
+    #[arg(long, default_value_t = 100.0)]
+    interval_ms: f64,
+    /// Intervals per acquisition span.
+    #[arg(long, default_value_t = 10)]
+    acquisition_intervals: u32,
+    /// Half-width of the searched offset range for T_AB and T_BA, ms (sources'
+    /// --offset-range-ms).
+    #[arg(long, default_value_t = 100.0)]
+    offset_range_ms: f64,
+    /// Do not use the predicted link states (range rate, non-reciprocity); no geometry
+    /// service is then needed.
+    #[arg(long)]
+    no_aux: bool,
+    /// Use the predicted range rate but not the predicted non-reciprocity (subtract 0).
+    #[arg(long)]
+    no_nonreciprocity_correction: bool,
+    /// Spin on the subscribers instead of sleeping in a WaitSet: a core for lower latency.
+    #[arg(long)]
+    busy_poll: bool,
+    /// Directory of the per-link estimate CSVs (`estimates-<link>.csv`) and the latency
+    /// histograms (`latency-<name>.hgrm`).
+    #[arg(long, default_value = ".")]
+    out_dir: PathBuf,
+    /// JSON report written at exit (links, estimates, losses, latency percentiles).
+    /// Default: none.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Seconds between percentile summaries on the log.
+    #[arg(long, default_value_t = 5.0)]
+    summary_every_s: f64,
+    /// Exit once every batch stream has had data and has no publisher left (the sources are
+    /// done) and everything received is processed.
+    #[arg(long)]
+    exit_when_idle: bool,
+}
+
+/// One of a link's four batch streams.
+struct StreamPort {
+    party: Party,
+    channel: Channel,
+    service: BatchService,
+    subscriber: BatchSubscriber,
+    received: u64,
+}
+
+/// What the receiving thread hands to the correlating thread.
+enum Msg {
+    /// A batch, copied out of shared memory (the correlator buffers its spans anyway).
+    Batch {
+        link: usize,
+        party: Party,
+        channel: Channel,
+        header: BatchHeader,
+        tags: Vec<u64>,
+        received_ns: u64,
+    },
+    /// A predicted link state.
+    State(LinkStateMsg),
+}
+
+/// One link's ports and outputs, owned by the correlating thread.
+struct LinkRun {
+    r: LinkResult,
+    publisher: Publisher<Ipc, SyncEstimateMsg, ()>,
+    notifier: Notifier<Ipc>,
+    csv: BufWriter<File>,
+}
+
+/// One link's feed and what it produced.
+struct LinkResult {
+    id: LinkId,
+    feed: LinkFeed,
+    last: Option<SyncEstimateMsg>,
+    last_locked: Option<SyncEstimateMsg>,
+    estimates: u64,
+    locked: u64,
+}
+
+fn main() {
+    init_tracing();
+    if let Err(e) = run(Args::parse()) {
+        tracing::error!("{e:#}");
+        std::process::exit(1);
+    }
+}
+
+/// Logs to stderr; `RUST_LOG` overrides the level (default `info`).
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+}
+
+fn iox<E: core::fmt::Debug>(what: &'static str) -> impl Fn(E) -> anyhow::Error {
+    move |e| anyhow::anyhow!("{what}: {e:?}")
+}
+
+fn run(args: Args) -> Result<()> {
+    let run_id = RunId::new(&args.run_id).context("--run-id")?;
+    let params = CorrelatorParams {
+        interval_ps: (args.interval_ms * 1e9).round() as u64,
+        acquisition_intervals: args.acquisition_intervals,
+        acquire: AcquireParams {
+            offset_range_ps: args.offset_range_ms * 1e9,
+            ..AcquireParams::default()
+        },
+        use_aux: !args.no_aux,
+        ..CorrelatorParams::default()
+    };
+    params.validate()?;
+    let link_ids = args
+        .links
+        .iter()
+        .map(|l| LinkId::new(l).context("--links"))
+        .collect::<Result<Vec<_>>>()?;
+    std::fs::create_dir_all(&args.out_dir)
+        .with_context(|| format!("create {}", args.out_dir.display()))?;
+    let node = create_node(
+        &format!("skyclock-correlator-{run_id}"),
+        SignalHandlingMode::HandleTerminationRequests,
+    )?;
+    let mut listeners: Vec<Listener<Ipc>> = Vec::new();
+    let mut listen = |name: &str| -> Result<()> {
+        if !args.busy_poll {
+            let l = open_wakeup_service(&node, name, &EventQos::WAKEUP)?
+                .listener_builder()
+                .create()
+                .map_err(iox("create listener"))?;
+            listeners.push(l);
+        }
+        Ok(())
+    };
+    let mut ports: Vec<Vec<StreamPort>> = Vec::new();
+    for id in &link_ids {
+        let mut streams = Vec::new();
+        for &(party, channel) in &STREAMS {
+            let name = names::batch(&run_id, id, party, channel)?;
+            let service = open_batch_service(&node, &name, &PubSubQos::BATCH)?;
+            let subscriber = batch_subscriber(&service, &PubSubQos::BATCH)?;
+            listen(&name)?;
+            streams.push(StreamPort {
+                party,
+                channel,
+                service,
+                subscriber,
+                received: 0,
+            });
+        }
+        ports.push(streams);
+    }
+    let ls_name = names::link_state(&run_id)?;
+    let ls_service = open_message_service::<LinkStateMsg>(&node, &ls_name, &PubSubQos::LINK_STATE)?;
+    let ls_sub = message_subscriber(&ls_service, &PubSubQos::LINK_STATE)?;
+    listen(&ls_name)?;
+
+    // The correlating thread: a single poll can take longer than the backpressure deadline
+    // (an acquisition over its span), so receiving must not wait for it, or the sources would
+    // discard batches meanwhile.
+    let (tx, rx) = mpsc::channel::<Msg>();
+    let worker = {
+        let (run_id, link_ids, params) = (run_id, link_ids.clone(), params.clone());
+        let out_dir = args.out_dir.clone();
+        let nonreciprocity = !args.no_nonreciprocity_correction;
+        let every = Duration::from_secs_f64(args.summary_every_s.max(0.1));
+        std::thread::Builder::new()
+            .name("correlate".into())
+            .spawn(move || {
+                correlate(
+                    rx,
+                    run_id,
+                    &link_ids,
+                    params,
+                    &out_dir,
+                    nonreciprocity,
+                    every,
+                )
+            })
+            .context("spawn the correlating thread")?
+    };
+
+    // A subscriber connects to the publishers there are at each receive, which this loop
+    // calls at least every 100 ms (the WaitSet timeout); the sources wait longer than that
+    // after seeing it (their --connect-grace-ms), so no early batch meets an unconnected,
+    // full buffer, which iceoryx2 would skip uncounted.
+    receive_all(&mut ports, &ls_sub, &tx)?;
+    info!(
+        run = %run_id, links = ?args.links, busy_poll = args.busy_poll, use_aux = params.use_aux,
+        "correlator ready"
+    );
+    let waitset = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(iox("create waitset"))?;
+    let _guards = listeners
+        .iter()
+        .map(|l| waitset.attach_notification(l))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(iox("attach listener"))?;
+    let mut last_check = Instant::now();
+    let mut spins = 0u64;
+    let mut stop_reason = "signal";
+    loop {
+        if args.busy_poll {
+            spins += 1;
+            if spins % 4096 == 0 && node.wait(Duration::ZERO).is_err() {
+                break;
+            }
+        } else {
+            let r = waitset
+                .wait_and_process_once_with_timeout(
+                    |_| CallbackProgression::Continue,
+                    Duration::from_millis(100),
+                )
+                .map_err(iox("wait"))?;
+            if matches!(
+                r,
+                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+            ) {
+                break;
+            }
+            for l in &listeners {
+                l.try_wait(|_| {}).map_err(iox("drain listener"))?;
+            }
+        }
+        let n = receive_all(&mut ports, &ls_sub, &tx)?;
+        if n == 0 && last_check.elapsed() >= Duration::from_millis(100) {
+            last_check = Instant::now();
+            // Frees the slots of dead sources (kill -9), so that their services can go.
+            node.try_cleanup_dead_nodes();
+            let done = ports
+                .iter()
+                .flatten()
+                .all(|s| s.received > 0 && s.service.dynamic_config().number_of_publishers() == 0);
+            if args.exit_when_idle && done {
+                stop_reason = "sources done";
+                break;
+            }
+        }
+    }
+    info!("stopping ({stop_reason}); finishing what was received");
+    drop(tx);
+    let (links, lat) = worker
+        .join()
+        .map_err(|_| anyhow::anyhow!("the correlating thread panicked"))??;
+    print_summary(&links, &lat);
+    for (name, l) in [
+        ("ipc", &lat.ipc),
+        ("processing", &lat.processing),
+        ("end_to_end", &lat.end_to_end),
+    ] {
+        let p = args.out_dir.join(format!("latency-{name}.hgrm"));
+        std::fs::write(&p, l.hgrm()).with_context(|| format!("write {}", p.display()))?;
+    }
+    if let Some(p) = &args.report {
+        write_report(p, &links, &lat, &args)?;
+        info!("report written to {}", p.display());
+    }
+    Ok(())
+}
+
+/// Takes every link state and batch waiting and hands them to the correlating thread.
+/// Returns how many samples it took.
+fn receive_all(
+    ports: &mut [Vec<StreamPort>],
+    ls_sub: &Subscriber<Ipc, LinkStateMsg, ()>,
+    tx: &mpsc::Sender<Msg>,
+) -> Result<usize> {
+    let mut n = 0;
+    let send = |m: Msg| {
+        tx.send(m)
+            .map_err(|_| anyhow::anyhow!("the correlating thread stopped"))
+    };
+    while let Some(s) = ls_sub.receive().map_err(iox("receive link state"))? {
+        n += 1;
+        send(Msg::State(*s.payload()))?;
+    }
+    for (link, streams) in ports.iter_mut().enumerate() {
+        for s in streams.iter_mut() {
+            while let Some(sample) = s.subscriber.receive().map_err(iox("receive batch"))? {
+                let received_ns = monotonic_ns();
+                n += 1;
+                s.received += 1;
+                send(Msg::Batch {
+                    link,
+                    party: s.party,
+                    channel: s.channel,
+                    header: *sample.user_header(),
+                    tags: sample.payload().to_vec(),
+                    received_ns,
+                })?;
+            }
+        }
+    }
+    Ok(n)
+}
+
+/// The correlating thread: feeds every link, publishes and writes the estimates, keeps the
+/// latencies, until the receiving side hangs up.
+fn correlate(
+    rx: mpsc::Receiver<Msg>,
+    run_id: RunId,
+    link_ids: &[LinkId],
+    params: CorrelatorParams,
+    out_dir: &Path,
+    nonreciprocity: bool,
+    every: Duration,
+) -> Result<(Vec<LinkResult>, Latencies)> {
+    // Its own node: iceoryx2 ports stay on the thread that made them.
+    let node = create_node(
+        &format!("skyclock-correlator-{run_id}-out"),
+        SignalHandlingMode::Disabled,
+    )?;
+    let discards = DiscardCounter::default();
+    let mut links = Vec::new();
+    for &id in link_ids {
+        let name = names::estimates(&run_id, &id)?;
+        let svc = open_message_service::<SyncEstimateMsg>(&node, &name, &PubSubQos::ESTIMATE)?;
+        let publisher =
+            message_publisher(&svc, &PubSubQos::ESTIMATE, BACKPRESSURE_DEADLINE, &discards)?;
+        let notifier = open_wakeup_service(&node, &name, &EventQos::WAKEUP)?
+            .notifier_builder()
+            .create()
+            .map_err(iox("create notifier"))?;
+        let path = out_dir.join(format!("estimates-{id}.csv"));
+        let mut csv = BufWriter::new(
+            File::create(&path).with_context(|| format!("create {}", path.display()))?,
+        );
+        writeln!(
+            csv,
+            "interval,reference_time_ps,status,reason,delta_ps,sigma_ps,round_trip_ps,freq_offset,range_rate_mps,significance,coincidences,accidentals,nonreciprocity_ps"
+        )?;
+        links.push(LinkRun {
+            r: LinkResult {
+                id,
+                feed: LinkFeed::new(params.clone())?,
+                last: None,
+                last_locked: None,
+                estimates: 0,
+                locked: 0,
+            },
+            publisher,
+            notifier,
+            csv,
+        });
+    }
+    let mut lat = Latencies::default();
+    let mut last_summary = Instant::now();
+    loop {
+        let msg = match rx.recv_timeout(every) {
+            Ok(m) => Some(m),
+            Err(mpsc::RecvTimeoutError::Timeout) => None,
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        };
+        match msg {
+            Some(Msg::State(m)) => {
+                if let Some(l) = links.iter_mut().find(|l| l.r.id == m.link_id) {
+                    let sample = AuxSample {
+                        time_ps: m.sim_time_ps,
+                        range_rate_mps: m.range_rate_mps,
+                        nonreciprocity_ps: if nonreciprocity {
+                            m.nonreciprocity_ps
+                        } else {
+                            0.0
+                        },
+                    };
+                    if sample.range_rate_mps.is_finite() && sample.nonreciprocity_ps.is_finite() {
+                        l.r.feed.push_state(sample);
+                    }
+                }
+            }
+            Some(Msg::Batch {
+                link,
+                party,
+                channel,
+                header: h,
+                tags,
+                received_ns,
+            }) => {
+                lat.ipc
+                    .record(received_ns.saturating_sub(h.publish_time_ns));
+                let start = monotonic_ns();
+                feed_batch(&mut links[link], party, channel, &h, &tags, &mut lat)?;
+                lat.processing.record(monotonic_ns().saturating_sub(start));
+            }
+            None => {}
+        }
+        if last_summary.elapsed() >= every {
+            last_summary = Instant::now();
+            print_summary(links.iter().map(|l| &l.r), &lat);
+        }
+    }
+    let mut out = Vec::new();
+    for mut l in links {
+        l.csv.flush()?;
+        out.push(l.r);
+    }
+    Ok((out, lat))
+}
+
+/// Feeds one batch to its link and publishes the estimates it completes.
+fn feed_batch(
+    l: &mut LinkRun,
+    party: Party,
+    channel: Channel,
+    h: &BatchHeader,
+    tags: &[u64],
+    lat: &mut Latencies,
+) -> Result<()> {
+    let id = l.r.id;
+    if h.party != party.code() || h.channel != channel.code() || h.link_id != id {
+        warn!(link = %id, "a batch with a foreign header on {party}/{channel}; ignored");
+        return Ok(());
+    }
+    match l
+        .r
+        .feed
+        .push_batch(party, channel, h.epoch, h.sequence, tags)
+    {
+        Ok(Arrival::Gap(g)) => warn!(
+            link = %id, party = %party, channel = %channel, epoch = g.epoch,
+            "gap: batches {}..={} lost ({})", g.first, g.last, g.len()
+        ),
+        Ok(Arrival::NewEpoch { previous, gap }) => warn!(
+            link = %id, party = %party, channel = %channel, previous, epoch = h.epoch,
+            lost_at_start = gap.map_or(0, |g| g.len()),
+            "producer restarted (new epoch): link reset, re-acquiring"
+        ),
+        Ok(Arrival::Stale) => warn!(
+            link = %id, party = %party, channel = %channel, sequence = h.sequence,
+            "stale batch ignored"
+        ),
+        Ok(_) => {}
+        Err(e) => warn!(link = %id, "{e}"),
+    }
+    while let Some(e) = l.r.feed.poll() {
+        let msg = estimate_msg(id, &e);
+        l.publisher.send_copy(msg).map_err(iox("send estimate"))?;
+        l.notifier.notify().map_err(iox("notify estimate"))?;
+        lat.end_to_end
+            .record(monotonic_ns().saturating_sub(h.publish_time_ns));
+        write_estimate(&mut l.csv, &msg)?;
+        l.r.estimates += 1;
+        if e.solution.is_some() {
+            l.r.locked += 1;
+            l.r.last_locked = Some(msg);
+        }
+        l.r.last = Some(msg);
+    }
+    Ok(())
+}
+
+fn write_estimate(w: &mut impl Write, m: &SyncEstimateMsg) -> Result<()> {
+    let status = m.status().map_or("?", |s| s.name());
+    let reason = m.reason().map_or("?", |r| r.name());
+    writeln!(
+        w,
+        "{},{},{status},{reason},{},{},{},{},{},{},{},{},{}",
+        m.interval,
+        m.reference_time_ps,
+        m.delta_ps,
+        m.sigma_ps,
+        m.round_trip_ps,
+        m.freq_offset,
+        m.range_rate_mps,
+        m.significance,
+        m.coincidences,
+        m.accidentals,
+        m.nonreciprocity_ps
+    )?;
+    Ok(())
+}
+
+fn print_summary<'a>(links: impl IntoIterator<Item = &'a LinkResult>, lat: &Latencies) {
+    for l in links {
+        let f = &l.feed;
+        let last = l
+            .last_locked
+            .map(|m| format!("delta {:.1} ps +- {:.1} ps", m.delta_ps, m.sigma_ps))
+            .unwrap_or_else(|| "no lock yet".to_owned());
+        info!(
+            link = %l.id,
+            "{} batches ({} tags), {} lost, {} resets; {} estimates, {} locked; {last}",
+            f.batches_received(),
+            f.tags_received(),
+            f.batches_lost(),
+            f.resets(),
+            l.estimates,
+            l.locked
+        );
+    }
+    for line in lat.summary().lines() {
+        info!("{line}");
+    }
+}
+
+fn percentiles_json(l: &Latency) -> Value {
+    let p = l.percentiles();
+    json!({
+        "p50_ns": p.p50_ns,
+        "p90_ns": p.p90_ns,
+        "p99_ns": p.p99_ns,
+        "p999_ns": p.p999_ns,
+        "max_ns": p.max_ns,
+        "count": p.count,
+    })
+}
+
+/// A number, or null when it is not finite.
+fn num(x: f64) -> Value {
+    if x.is_finite() {
+        json!(x)
+    } else {
+        Value::Null
+    }
+}
+
+fn write_report(path: &Path, links: &[LinkResult], lat: &Latencies, args: &Args) -> Result<()> {
+    let links: Vec<Value> = links
+        .iter()
+        .map(|l| {
+            let f = &l.feed;
+            let mut gaps = Vec::new();
+            for &(party, channel) in &STREAMS {
+                for g in f.stream(party, channel).gaps() {
+                    gaps.push(json!({
+                        "party": party.name(),
+                        "channel": channel.name(),
+                        "epoch": g.epoch,
+                        "first": g.first,
+                        "last": g.last,
+                        "count": g.len(),
+                    }));
+                }
+            }
+            let streams: Vec<Value> = STREAMS
+                .iter()
+                .map(|&(party, channel)| {
+                    let q = f.stream(party, channel);
+                    json!({
+                        "party": party.name(),
+                        "channel": channel.name(),
+                        "received": q.received(),
+                        "lost": q.lost(),
+                        "stale": q.stale(),
+                        "epochs": q.epochs(),
+                    })
+                })
+                .collect();
+            let status = l
+                .last
+                .and_then(|m| m.status().ok())
+                .map_or("none", |s| s.name());
+            let best = l.last_locked;
+            json!({
+                "link": l.id.to_string(),
+                "delta_est_ps": best.map_or(Value::Null, |m| num(m.delta_ps)),
+                "sigma_ps": best.map_or(Value::Null, |m| num(m.sigma_ps)),
+                "reference_time_ps": best.map(|m| m.reference_time_ps),
+                "freq_offset_est": best.map_or(Value::Null, |m| num(m.freq_offset)),
+                "status": status,
+                "estimates": l.estimates,
+                "locked": l.locked,
+                "batches_received": f.batches_received(),
+                "batches_lost": f.batches_lost(),
+                "tags_received": f.tags_received(),
+                "resets": f.resets(),
+                "rejected": f.rejected(),
+                "gaps": gaps,
+                "streams": streams,
+            })
+        })
+        .collect();
+    let report = json!({
+        "run_id": args.run_id,
+        "mode": if args.busy_poll { "busy_poll" } else { "waitset" },
+        "links": links,
+        "latency": {
+            "ipc_ns": percentiles_json(&lat.ipc),
+            "processing_ns": percentiles_json(&lat.processing),
+            "end_to_end_ns": percentiles_json(&lat.end_to_end),
+        },
+    });
+    std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
+        .with_context(|| format!("write {}", path.display()))?;
+    Ok(())
+}

@@ -1,0 +1,271 @@
+//! `skyclock-ctl`: what the launch script and the tests need beside the services.
+//!
+//! - `cleanup`: removes the stale iceoryx2 resources of dead nodes (after a `kill -9`), then
+//!   lists what is left of a run.
+//! - `check`: lists a run's services and nodes that still exist; exits 1 if any do.
+//! - `summary`: joins the correlator's JSON report with the truth CSV that B's source wrote,
+//!   prints the truth next to the estimate and the latency percentiles, and writes the joined
+//!   JSON. It reads files only; it is the reporting side, which may know the truth.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+use serde_json::{json, Value};
+use skyclock_wire::names::{self, service_name};
+use skyclock_wire::ports::{remove_dead_nodes, Ipc};
+use skyclock_wire::{Channel, LinkId, Party, RunId};
+
+/// The launch script's helper: cleanup, leftover checks and the run summary.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about = None)]
+struct Args {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Remove dead nodes' stale resources (this user's), then list what is left of the run.
+    Cleanup(RunArgs),
+    /// List the run's services and nodes that still exist; exit 1 if any do.
+    Check(RunArgs),
+    /// Join the correlator's report with the truth, print it, and write the joined JSON.
+    Summary(SummaryArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct RunArgs {
+    /// The run id.
+    #[arg(long)]
+    run_id: String,
+    /// The run's link ids, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "ny-0-3")]
+    links: Vec<String>,
+}
+
+#[derive(Debug, clap::Args)]
+struct SummaryArgs {
+    /// The correlator's JSON report (its --report).
+    #[arg(long)]
+    report: PathBuf,
+    /// A link's truth CSV written by its B source (--truth-csv), as `LINK=PATH`; repeat.
+    #[arg(long = "truth")]
+    truths: Vec<String>,
+    /// Where to write the joined JSON (the report plus delta_true_ps per link). Default: none.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+fn main() -> Result<()> {
+    match Args::parse().command {
+        Command::Cleanup(a) => {
+            let n = remove_dead_nodes()?;
+            println!("removed the stale resources of {n} dead node(s)");
+            let left = leftovers(&a)?;
+            report_leftovers(&left);
+            Ok(())
+        }
+        Command::Check(a) => {
+            let left = leftovers(&a)?;
+            report_leftovers(&left);
+            if !left.is_empty() {
+                std::process::exit(1);
+            }
+            Ok(())
+        }
+        Command::Summary(a) => summary(&a),
+    }
+}
+
+fn report_leftovers(left: &[String]) {
+    if left.is_empty() {
+        println!("no iceoryx2 service or node of the run is left");
+    } else {
+        for l in left {
+            println!("left: {l}");
+        }
+    }
+}
+
+/// The run's services (publish-subscribe and event) and nodes that exist.
+fn leftovers(a: &RunArgs) -> Result<Vec<String>> {
+    let run = RunId::new(&a.run_id).context("--run-id")?;
+    let mut all = vec![names::link_state(&run)?];
+    for l in &a.links {
+        let link = LinkId::new(l).context("--links")?;
+        for &p in Party::ALL {
+            for &c in Channel::ALL {
+                all.push(names::batch(&run, &link, p, c)?);
+            }
+        }
+        all.push(names::estimates(&run, &link)?);
+        all.push(names::truth(&run, &link)?);
+    }
+    let mut left = Vec::new();
+    for name in all {
+        let sn = service_name(&name)?;
+        for (pattern, what) in [
+            (MessagingPattern::PublishSubscribe, "publish-subscribe"),
+            (MessagingPattern::Event, "event"),
+        ] {
+            let exists = Ipc::does_exist(&sn, Config::global_config(), pattern)
+                .map_err(|e| anyhow::anyhow!("does_exist {name}: {e:?}"))?;
+            if exists {
+                left.push(format!("{what} service {name}"));
+            }
+        }
+    }
+    let run_str = run.to_string();
+    Node::<Ipc>::list(Config::global_config(), |state| {
+        let (kind, name) = match &state {
+            NodeState::Alive(v) => ("alive", v.details().as_ref().map(|d| d.name().to_string())),
+            NodeState::Dead(v) => ("dead", v.details().as_ref().map(|d| d.name().to_string())),
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => ("unknown", None),
+        };
+        if let Some(n) = name {
+            if n.contains(&run_str) {
+                left.push(format!("{kind} node {n}"));
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow::anyhow!("list nodes: {e:?}"))?;
+    Ok(left)
+}
+
+/// The truth CSV of one link: b_time_ps to delta_ps.
+fn read_truth(path: &str) -> Result<BTreeMap<u64, f64>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("read {path}"))?;
+    let mut out = BTreeMap::new();
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let mut f = line.split(',');
+        let (Some(t), Some(d)) = (f.next(), f.next()) else {
+            bail!("{path}:{}: expected b_time_ps,delta_ps,...", i + 1);
+        };
+        let t: u64 = t
+            .parse()
+            .with_context(|| format!("{path}:{}: b_time_ps", i + 1))?;
+        let d: f64 = d
+            .parse()
+            .with_context(|| format!("{path}:{}: delta_ps", i + 1))?;
+        out.insert(t, d);
+    }
+    Ok(out)
+}
+
+/// The truth at `t`, interpolated linearly between the nearest samples (clamped at the ends).
+fn truth_at(truth: &BTreeMap<u64, f64>, t: u64) -> Option<f64> {
+    let lo = truth.range(..=t).next_back();
+    let hi = truth.range(t..).next();
+    match (lo, hi) {
+        (Some((&t0, &d0)), Some((&t1, &d1))) if t1 > t0 => {
+            Some(d0 + (d1 - d0) * (t - t0) as f64 / (t1 - t0) as f64)
+        }
+        (Some((_, &d)), _) | (None, Some((_, &d))) => Some(d),
+        (None, None) => None,
+    }
+}
+
+fn summary(a: &SummaryArgs) -> Result<()> {
+    let text = std::fs::read_to_string(&a.report)
+        .with_context(|| format!("read {}", a.report.display()))?;
+    let mut report: Value =
+        serde_json::from_str(&text).with_context(|| format!("parse {}", a.report.display()))?;
+    let mut truths = BTreeMap::new();
+    for t in &a.truths {
+        let (link, path) = t
+            .split_once('=')
+            .with_context(|| format!("--truth {t:?}: expected LINK=PATH"))?;
+        truths.insert(link.to_owned(), read_truth(path)?);
+    }
+    println!(
+        "{:<12} {:>16} {:>16} {:>12} {:>10} {:>9} {:>10} {:>8} {:>6}",
+        "link",
+        "delta_true_ps",
+        "delta_est_ps",
+        "error_ps",
+        "sigma_ps",
+        "error/s",
+        "status",
+        "batches",
+        "lost"
+    );
+    let links = report
+        .get_mut("links")
+        .and_then(Value::as_array_mut)
+        .context("report has no links array")?;
+    for l in links.iter_mut() {
+        let name = l["link"].as_str().unwrap_or("?").to_owned();
+        let t_ref = l["reference_time_ps"].as_u64();
+        let truth = truths
+            .get(&name)
+            .and_then(|tr| t_ref.and_then(|t| truth_at(tr, t)));
+        let est = l["delta_est_ps"].as_f64();
+        let sigma = l["sigma_ps"].as_f64();
+        let err = est.zip(truth).map(|(e, t)| e - t);
+        let z = err.zip(sigma).map(|(e, s)| e / s);
+        let obj = l.as_object_mut().context("link entry is not an object")?;
+        obj.insert(
+            "delta_true_ps".into(),
+            truth.map_or(Value::Null, |v| json!(v)),
+        );
+        obj.insert("error_ps".into(), err.map_or(Value::Null, |v| json!(v)));
+        obj.insert("error_sigmas".into(), z.map_or(Value::Null, |v| json!(v)));
+        let f = |x: Option<f64>, p: usize| x.map_or("-".to_owned(), |v| format!("{v:.p$}"));
+        println!(
+            "{:<12} {:>16} {:>16} {:>12} {:>10} {:>9} {:>10} {:>8} {:>6}",
+            name,
+            f(truth, 1),
+            f(est, 1),
+            f(err, 1),
+            f(sigma, 1),
+            f(z, 2),
+            obj["status"].as_str().unwrap_or("?"),
+            obj["batches_received"],
+            obj["batches_lost"]
+        );
+    }
+    println!("latency (us)      p50        p90        p99      p99.9        max      count");
+    for key in ["ipc_ns", "processing_ns", "end_to_end_ns"] {
+        let p = &report["latency"][key];
+        let us = |k: &str| {
+            p[k].as_f64()
+                .map_or("-".to_owned(), |v| format!("{:.1}", v / 1e3))
+        };
+        println!(
+            "{:<14} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10}",
+            key.trim_end_matches("_ns"),
+            us("p50_ns"),
+            us("p90_ns"),
+            us("p99_ns"),
+            us("p999_ns"),
+            us("max_ns"),
+            p["count"]
+        );
+    }
+    if let Some(out) = &a.out {
+        std::fs::write(out, serde_json::to_string_pretty(&report)? + "\n")
+            .with_context(|| format!("write {}", out.display()))?;
+        println!("report: {}", out.display());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn truth_is_interpolated_between_samples_and_clamped_at_the_ends() {
+        let t: BTreeMap<u64, f64> = [(100, 1.0), (200, 3.0)].into_iter().collect();
+        assert_eq!(truth_at(&t, 150), Some(2.0));
+        assert_eq!(truth_at(&t, 100), Some(1.0));
+        assert_eq!(truth_at(&t, 50), Some(1.0));
+        assert_eq!(truth_at(&t, 250), Some(3.0));
+        assert_eq!(truth_at(&BTreeMap::new(), 1), None);
+    }
+}

@@ -1,0 +1,197 @@
+//! `skyclock-geometry`: the ground segment's ephemeris service. For every served link it
+//! publishes the predicted link state (range, range rate, non-reciprocity, transmissions,
+//! kappas, visibility, predicted t_bin) at each step of sim time, `--lead-s` ahead of it, on the
+//! run's link-state service, so that the correlator always has the states it needs.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::{Parser, ValueEnum};
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use skyclock_sky::{link_state, Constellation, LinkState};
+use skyclock_wire::ports::{
+    create_node, message_publisher, open_message_service, open_wakeup_service, DiscardCounter,
+};
+use skyclock_wire::qos::{EventQos, PubSubQos};
+use skyclock_wire::{names, LinkId, LinkStateMsg, RunId};
+use skyclock_world::LinkSpec;
+use tracing::info;
+
+/// Pacing of the publication.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Speed {
+    /// Each state `--lead-s` before its sim time comes, in real time.
+    Real,
+    /// Every state at once (for sources run with `--speed max`).
+    Max,
+}
+
+/// Publishes predicted link states for the served links over iceoryx2.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about = None)]
+struct Args {
+    /// Run id: the namespace of every service name.
+    #[arg(long)]
+    run_id: String,
+    /// Built-in scenario name (single-orbit, master-clock, realistic) or TOML file.
+    #[arg(long, default_value = "realistic")]
+    scenario: String,
+    /// A served link, `ID=A~B` (A a station or `M:K`, B `M:K`); repeat for more links.
+    #[arg(long = "link", default_value = "ny-0-3=New York~0:3")]
+    links: Vec<String>,
+    /// Sim time the run starts at, s after the scenario epoch.
+    #[arg(long, default_value_t = 16_075.0)]
+    at_s: f64,
+    /// Duration of the run, s; states cover it plus the lead and a step on each side.
+    #[arg(long, default_value_t = 20.0)]
+    duration_s: f64,
+    /// Step between states, s (default: the scenario's time step).
+    #[arg(long)]
+    step_s: Option<f64>,
+    /// How far ahead of sim time each state is published, s.
+    #[arg(long, default_value_t = 2.0)]
+    lead_s: f64,
+    /// Pacing: `real` or `max` (all states at once).
+    #[arg(long, value_enum, default_value_t = Speed::Real)]
+    speed: Speed,
+    /// Subscribers the link-state service must have before the first state.
+    #[arg(long, default_value_t = 1)]
+    expect_subscribers: usize,
+    /// How long a send retries on a subscriber's full buffer before it discards the state for
+    /// that subscriber (counted), ms.
+    #[arg(long, default_value_t = 1000)]
+    backpressure_deadline_ms: u64,
+}
+
+fn main() {
+    skyclock_world::init_tracing();
+    if let Err(e) = run(Args::parse()) {
+        tracing::error!("{e:#}");
+        std::process::exit(1);
+    }
+}
+
+/// The wire message of a predicted state.
+fn state_msg(link_id: LinkId, st: &LinkState) -> LinkStateMsg {
+    LinkStateMsg {
+        link_id,
+        sim_time_ps: (st.t_s * 1e12).round() as u64,
+        range_m: st.range_m,
+        range_rate_mps: st.range_rate_mps,
+        nonreciprocity_ps: st.nonreciprocity_s * 1e12,
+        transmission_ab: st.transmission_ab,
+        transmission_ba: st.transmission_ba,
+        kappa_a_local: st.kappa_a_local,
+        kappa_a_remote: st.kappa_a_remote,
+        kappa_b_local: st.kappa_b_local,
+        kappa_b_remote: st.kappa_b_remote,
+        t_bin_ps: LinkStateMsg::encode_t_bin(
+            (st.visible && st.t_bin_s.is_finite()).then_some(st.t_bin_s * 1e12),
+        ),
+        visible: u8::from(st.visible),
+        reserved_0: [0; 7],
+    }
+}
+
+fn run(args: Args) -> Result<()> {
+    let run_id = RunId::new(&args.run_id).context("--run-id")?;
+    let scenario = skyclock_world::load_scenario(&args.scenario)?;
+    let constellation = Constellation::new(&scenario);
+    let links: Vec<LinkSpec> = args
+        .links
+        .iter()
+        .map(|l| LinkSpec::parse(l, &scenario))
+        .collect::<Result<_>>()?;
+    let step = args.step_s.unwrap_or(scenario.time.step_s);
+    anyhow::ensure!(step > 0.0 && step.is_finite(), "--step-s must be > 0");
+    anyhow::ensure!(args.duration_s > 0.0, "--duration-s must be > 0");
+
+    let node = create_node(
+        &format!("skyclock-geometry-{run_id}"),
+        SignalHandlingMode::HandleTerminationRequests,
+    )?;
+    let name = names::link_state(&run_id)?;
+    let qos = PubSubQos::LINK_STATE;
+    let service = open_message_service::<LinkStateMsg>(&node, &name, &qos)?;
+    let discards = DiscardCounter::default();
+    let deadline = Duration::from_millis(args.backpressure_deadline_ms);
+    let publisher = message_publisher(&service, &qos, deadline, &discards)?;
+    let notifier = open_wakeup_service(&node, &name, &EventQos::WAKEUP)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("create notifier: {e:?}"))?;
+    info!(
+        run = %run_id,
+        links = ?links.iter().map(|l| format!("{}={}", l.id, l.link.name())).collect::<Vec<_>>(),
+        step_s = step, lead_s = args.lead_s, "geometry ready"
+    );
+
+    let mut said = false;
+    while service.dynamic_config().number_of_subscribers() < args.expect_subscribers {
+        if !said {
+            info!("waiting for {} subscriber(s)", args.expect_subscribers);
+            said = true;
+        }
+        if node.wait(Duration::from_millis(10)).is_err() {
+            return Ok(());
+        }
+    }
+    publisher
+        .update_connections()
+        .map_err(|e| anyhow::anyhow!("update connections: {e:?}"))?;
+
+    // States on multiples of the step, from a step before the start (less the lead, which the
+    // sources' A side emulates) to a step past the end plus the lead.
+    let first = ((args.at_s - args.lead_s) / step).floor() as i64 - 1;
+    let last = ((args.at_s + args.duration_s + args.lead_s) / step).ceil() as i64 + 1;
+    let started = Instant::now();
+    let mut sent = 0u64;
+    let mut stopped = false;
+    'steps: for k in first..=last {
+        let t = k as f64 * step;
+        if args.speed == Speed::Real {
+            let due = Duration::from_secs_f64((t - args.at_s - args.lead_s).max(0.0));
+            loop {
+                let wait = due.saturating_sub(started.elapsed());
+                if node.wait(wait.min(Duration::from_millis(100))).is_err() {
+                    stopped = true;
+                    break 'steps;
+                }
+                if wait <= Duration::from_millis(100) {
+                    break;
+                }
+            }
+        } else if node.wait(Duration::ZERO).is_err() {
+            stopped = true;
+            break;
+        }
+        for l in &links {
+            let st = link_state(&scenario, &constellation, &l.link, t);
+            publisher
+                .send_copy(state_msg(l.id, &st))
+                .map_err(|e| anyhow::anyhow!("send link state: {e:?}"))?;
+            sent += 1;
+        }
+        notifier
+            .notify()
+            .map_err(|e| anyhow::anyhow!("notify: {e:?}"))?;
+    }
+    // Stay until stopped, or until the subscribers are gone: a publisher that leaves at once
+    // could take undelivered states with it.
+    if !stopped {
+        info!("all {sent} states published; serving until the subscribers leave or a signal");
+        while service.dynamic_config().number_of_subscribers() > 0 {
+            if node.wait(Duration::from_millis(100)).is_err() {
+                break;
+            }
+        }
+    }
+    info!(
+        states = sent,
+        discards = discards.get(),
+        "summary: {sent} link states published, {} discarded for slow or dead subscribers",
+        discards.get()
+    );
+    Ok(())
+}

@@ -1,0 +1,427 @@
+//! `skyclock-source`: one party of a link. It emulates only its own two detectors (the sky
+//! model, the photon emulator and both nodes' clocks, from the link's shared seed, so that the
+//! two parties' pair births agree), and publishes each channel's batches over iceoryx2,
+//! written in place in shared memory. B's source also publishes the truth on its own service.
+//!
+//! The plan (spans, lead, pacing, truth grid) is `skyclock_world::plan`; this binary wires it
+//! to the emulator and the ports.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::PathBuf;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, ValueEnum};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use skyclock_photons::{truth_at, Batch, Emulator, LinkConfig, Side};
+use skyclock_sky::{Link, SatId, Station};
+use skyclock_wire::clock::monotonic_ns;
+use skyclock_wire::ports::{
+    batch_publisher, create_node, message_publisher, open_batch_service, open_message_service,
+    open_wakeup_service, BatchPublisher, BatchService, DiscardCounter, Ipc,
+};
+use skyclock_wire::qos::{EventQos, PubSubQos};
+use skyclock_wire::{names, BatchHeader, Channel, LinkId, Party, RunId, TruthMsg};
+use skyclock_world::plan::{Plan, PlanParams};
+use tracing::{info, warn};
+
+/// Pacing of the emulation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Speed {
+    /// Publish each batch when its span has passed in real time (A `lead` ahead of B).
+    Real,
+    /// As fast as the emulator and the subscribers' backpressure allow.
+    Max,
+}
+
+/// Emulates one party of a link and publishes its timestamp batches over iceoryx2.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about = None)]
+struct Args {
+    /// Run id: the namespace of every service name (letters, digits, '-', '_'; up to 32).
+    #[arg(long)]
+    run_id: String,
+    /// Link id of the service names (letters, digits, '-', '_'; up to 32).
+    #[arg(long)]
+    link_id: String,
+    /// Which party this process is: `a` (the ground station) or `b` (the satellite).
+    #[arg(long)]
+    party: String,
+    /// Built-in scenario name (single-orbit, master-clock, realistic) or TOML file.
+    #[arg(long, default_value = "realistic")]
+    scenario: String,
+    /// Ground station of the link (party A): catalogue name or `LAT,LON` in degrees.
+    #[arg(long, default_value = "New York")]
+    station: String,
+    /// Satellite of the link (party B), `M:K`: orbit M from 0, satellite K from 1.
+    #[arg(long, default_value = "0:3")]
+    sat: String,
+    /// Start of the emulation, s of true time after the scenario epoch (default: near the
+    /// closest approach of New York's first pass of 0:3).
+    #[arg(long, default_value_t = 16_075.0)]
+    at_s: f64,
+    /// Duration on B's clock, s. A emulates its lead (see --offset-range-ms) more on each side.
+    #[arg(long, default_value_t = 20.0)]
+    duration_s: f64,
+    /// Batch length on this party's clock, ms; batches are cut at multiples of it. A batch
+    /// longer than the wire's largest slice (65 536 tags) is split into several.
+    #[arg(long, default_value_t = 10.0)]
+    batch_ms: f64,
+    /// The link's shared seed: both parties must use the same one.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Clock offset injected on B's clock, ps (both parties must use the same value).
+    #[arg(long, default_value_t = 4.2e6, allow_negative_numbers = true)]
+    delta_ps: f64,
+    /// Fractional frequency offset injected on B's clock (dimensionless; both parties must use
+    /// the same value).
+    #[arg(long, default_value_t = 3e-10, allow_negative_numbers = true)]
+    freq_offset: f64,
+    /// SPDC pair rate of each party's source, pairs/s (default: the scenario's, 1e7).
+    #[arg(long)]
+    rate_hz: Option<f64>,
+    /// Pacing: `real` publishes each batch when its time has come; `max` as fast as possible.
+    #[arg(long, value_enum, default_value_t = Speed::Real)]
+    speed: Speed,
+    /// Subscribers each of this party's batch services must have before the first batch.
+    /// 0 starts at once; early batches may then be lost to iceoryx2's lazy connections.
+    #[arg(long, default_value_t = 1)]
+    expect_subscribers: usize,
+    /// After the subscribers are there, wait this long before the first batch, ms: a
+    /// subscriber connects to a new publisher only at its next receive, and iceoryx2 drops,
+    /// uncounted, what a full buffer of a not-yet-connected subscriber cannot take.
+    #[arg(long, default_value_t = 500)]
+    connect_grace_ms: u64,
+    /// The correlator's offset search half-range, ms; sets A's lead (must match the
+    /// correlator's --offset-range-ms).
+    #[arg(long, default_value_t = 100.0)]
+    offset_range_ms: f64,
+    /// The correlator's grid interval, ms; B publishes the truth at each interval's centre
+    /// (must match the correlator's --interval-ms).
+    #[arg(long, default_value_t = 100.0)]
+    interval_ms: f64,
+    /// How long a send retries on a subscriber's full buffer before it discards the batch for
+    /// that subscriber (counted), ms.
+    #[arg(long, default_value_t = 200)]
+    backpressure_deadline_ms: u64,
+    /// CSV of every batch published: epoch, sequence, channel, count, first_ps, last_ps,
+    /// publish_time_ns, discards (subscribers that did not get it). Default: none.
+    #[arg(long)]
+    publish_log: Option<PathBuf>,
+    /// B only: CSV of the truth at each grid centre (b_time_ps, delta_ps, t_ab_ps, t_ba_ps,
+    /// range_rate_mps, nonreciprocity_ps), for reports. Default: none.
+    #[arg(long)]
+    truth_csv: Option<PathBuf>,
+}
+
+/// One channel's ports and counters.
+struct Stream {
+    channel: Channel,
+    service: BatchService,
+    publisher: BatchPublisher,
+    notifier: Notifier<Ipc>,
+    sequence: u64,
+    tags: u64,
+}
+
+fn main() {
+    skyclock_world::init_tracing();
+    if let Err(e) = run(Args::parse()) {
+        tracing::error!("{e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(args: Args) -> Result<()> {
+    let party = Party::from_name(&args.party).context("--party")?;
+    let side = match party {
+        Party::A => Side::A,
+        Party::B => Side::B,
+    };
+    let run_id = RunId::new(&args.run_id).context("--run-id")?;
+    let link_id = LinkId::new(&args.link_id).context("--link-id")?;
+    let scenario = skyclock_world::load_scenario(&args.scenario)?;
+    let link = Link::Ground {
+        station: Station::parse(&args.station, &scenario).context("--station")?,
+        sat: SatId::parse(&args.sat).context("--sat")?,
+    };
+    let mut cfg = LinkConfig::from_sky(&scenario, &link, args.seed);
+    cfg.b.clock.offset_ps = args.delta_ps;
+    cfg.b.clock.freq_offset = args.freq_offset;
+    if let Some(r) = args.rate_hz {
+        cfg.a.source_rate_hz = r;
+        cfg.b.source_rate_hz = r;
+    }
+    let plan = Plan::new(
+        &cfg,
+        side,
+        &PlanParams {
+            start_s: args.at_s,
+            duration_s: args.duration_s,
+            batch_ps: (args.batch_ms * 1e9).round() as u64,
+            offset_range_ps: args.offset_range_ms * 1e9,
+            interval_ps: (args.interval_ms * 1e9).round() as u64,
+        },
+    )?;
+    let mut emulator = Emulator::new(cfg.clone(), side)?;
+    emulator.check_start(args.at_s - plan.lead_ps as f64 * 1e-12)?;
+
+    let node = create_node(
+        &format!("skyclock-source-{run_id}-{link_id}-{party}"),
+        SignalHandlingMode::HandleTerminationRequests,
+    )?;
+    let discards = DiscardCounter::default();
+    let deadline = Duration::from_millis(args.backpressure_deadline_ms);
+    let qos = PubSubQos::BATCH;
+    let mut streams = Vec::new();
+    for channel in [Channel::Local, Channel::Remote] {
+        let name = names::batch(&run_id, &link_id, party, channel)?;
+        let service = open_batch_service(&node, &name, &qos)?;
+        let publisher = batch_publisher(&service, &qos, deadline, &discards)?;
+        let notifier = open_wakeup_service(&node, &name, &EventQos::WAKEUP)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("create notifier for {name}: {e:?}"))?;
+        streams.push(Stream {
+            channel,
+            service,
+            publisher,
+            notifier,
+            sequence: 0,
+            tags: 0,
+        });
+    }
+    let truth_discards = DiscardCounter::default();
+    let truth = if party == Party::B {
+        let name = names::truth(&run_id, &link_id)?;
+        let svc = open_message_service::<TruthMsg>(&node, &name, &PubSubQos::TRUTH)?;
+        Some(message_publisher(
+            &svc,
+            &PubSubQos::TRUTH,
+            deadline,
+            &truth_discards,
+        )?)
+    } else {
+        None
+    };
+    let mut truth_csv = match &args.truth_csv {
+        Some(p) if party == Party::B => {
+            let mut w =
+                BufWriter::new(File::create(p).with_context(|| format!("create {}", p.display()))?);
+            writeln!(
+                w,
+                "b_time_ps,delta_ps,t_ab_ps,t_ba_ps,range_rate_mps,nonreciprocity_ps"
+            )?;
+            Some(w)
+        }
+        _ => None,
+    };
+    let mut log = match &args.publish_log {
+        Some(p) => {
+            let mut w =
+                BufWriter::new(File::create(p).with_context(|| format!("create {}", p.display()))?);
+            writeln!(
+                w,
+                "epoch,sequence,channel,count,first_ps,last_ps,publish_time_ns,discards"
+            )?;
+            Some(w)
+        }
+        None => None,
+    };
+    // A new epoch on every start: the wall clock in ns, mixed with the pid so that two
+    // sources started in the same ns still differ.
+    let epoch = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+        ^ (u64::from(std::process::id()) << 48);
+    info!(
+        run = %run_id, link = %link_id, party = %party, epoch,
+        start_ps = plan.start_ps, end_ps = plan.end_ps, lead_ps = plan.lead_ps,
+        "source ready: {}", link.name()
+    );
+
+    if !wait_for_subscribers(&node, &streams, args.expect_subscribers)? {
+        info!("stopped before the first batch");
+        return Ok(());
+    }
+    if args.expect_subscribers > 0
+        && node
+            .wait(Duration::from_millis(args.connect_grace_ms))
+            .is_err()
+    {
+        info!("stopped before the first batch");
+        return Ok(());
+    }
+    for s in &streams {
+        s.publisher
+            .update_connections()
+            .map_err(|e| anyhow::anyhow!("update connections: {e:?}"))?;
+    }
+
+    let started = Instant::now();
+    let mut batch = Batch::default();
+    let mut batches = 0u64;
+    let mut stopped = false;
+    for (start, end) in plan.batches() {
+        emulator.batch_into(start, end, &mut batch)?;
+        let release = Duration::from_nanos(plan.release_ps(end) / 1000);
+        loop {
+            let wait = match args.speed {
+                Speed::Real => release.saturating_sub(started.elapsed()),
+                Speed::Max => Duration::ZERO,
+            };
+            // Sleeps in slices, so that a signal is noticed within one.
+            if node.wait(wait.min(Duration::from_millis(100))).is_err() {
+                stopped = true;
+                break;
+            }
+            if wait.is_zero() || wait <= Duration::from_millis(100) {
+                break;
+            }
+        }
+        if stopped {
+            break;
+        }
+        for s in &mut streams {
+            let tags = match s.channel {
+                Channel::Local => &batch.local_ps,
+                Channel::Remote => &batch.remote_ps,
+            };
+            let max = PubSubQos::BATCH.max_slice_len;
+            let mut chunks: Vec<&[u64]> = tags.chunks(max).collect();
+            if chunks.is_empty() {
+                chunks.push(&[]);
+            }
+            for chunk in chunks {
+                let before = discards.get();
+                let header = BatchHeader {
+                    run_id,
+                    link_id,
+                    epoch,
+                    sequence: s.sequence,
+                    first_ps: chunk.first().copied().unwrap_or(0),
+                    last_ps: chunk.last().copied().unwrap_or(0),
+                    count: chunk.len() as u64,
+                    publish_time_ns: 0,
+                    party: party.code(),
+                    channel: s.channel.code(),
+                    reserved_0: [0; 6],
+                };
+                let publish_time_ns = publish(&s.publisher, &s.notifier, header, chunk)?;
+                let lost = discards.get() - before;
+                if lost > 0 {
+                    warn!(
+                        channel = %s.channel, sequence = s.sequence, lost,
+                        "a subscriber's buffer stayed full past the backpressure deadline; \
+                         batch discarded for it"
+                    );
+                    node.try_cleanup_dead_nodes();
+                }
+                if let Some(w) = &mut log {
+                    writeln!(
+                        w,
+                        "{epoch},{},{},{},{},{},{publish_time_ns},{lost}",
+                        s.sequence, s.channel, header.count, header.first_ps, header.last_ps
+                    )?;
+                    // Flushed per batch: the log is the ground truth of loss, also after a
+                    // `kill -9`.
+                    w.flush()?;
+                }
+                s.sequence += 1;
+                s.tags += chunk.len() as u64;
+            }
+        }
+        batches += 1;
+        if let Some(p) = &truth {
+            for t in plan.truth_times(start, end) {
+                let tr = truth_at(&cfg, t);
+                let msg = TruthMsg {
+                    link_id,
+                    b_time_ps: t,
+                    delta_ps: tr.delta_ps,
+                    t_ab_ps: tr.t_ab_ps,
+                    t_ba_ps: tr.t_ba_ps,
+                    range_rate_mps: tr.range_rate_mps,
+                    nonreciprocity_ps: tr.nonreciprocity_ps,
+                };
+                p.send_copy(msg)
+                    .map_err(|e| anyhow::anyhow!("send truth: {e:?}"))?;
+                if let Some(w) = &mut truth_csv {
+                    writeln!(
+                        w,
+                        "{t},{},{},{},{},{}",
+                        tr.delta_ps,
+                        tr.t_ab_ps,
+                        tr.t_ba_ps,
+                        tr.range_rate_mps,
+                        tr.nonreciprocity_ps
+                    )?;
+                    w.flush()?;
+                }
+            }
+        }
+    }
+    let tags: u64 = streams.iter().map(|s| s.tags).sum();
+    let published: u64 = streams.iter().map(|s| s.sequence).sum();
+    info!(
+        stopped_by_signal = stopped,
+        emulated_batches = batches,
+        published_batches = published,
+        tags,
+        discards = discards.get(),
+        truth_discards = truth_discards.get(),
+        elapsed_s = started.elapsed().as_secs_f64(),
+        "summary: {batches} spans, {published} batches, {tags} tags published, {} discarded for slow or dead subscribers",
+        discards.get()
+    );
+    Ok(())
+}
+
+/// Waits until each batch service has `n` subscribers. Returns false on a termination signal.
+fn wait_for_subscribers(node: &Node<Ipc>, streams: &[Stream], n: usize) -> Result<bool> {
+    let mut said = false;
+    loop {
+        let have = streams
+            .iter()
+            .map(|s| s.service.dynamic_config().number_of_subscribers())
+            .min()
+            .unwrap_or(0);
+        if have >= n {
+            return Ok(true);
+        }
+        if !said {
+            info!("waiting for {n} subscriber(s) per channel (have {have})");
+            said = true;
+        }
+        if node.wait(Duration::from_millis(10)).is_err() {
+            return Ok(false);
+        }
+    }
+}
+
+/// Loans a slice in shared memory, writes the tags into it in place, stamps the header,
+/// sends and notifies. Returns the publish time, ns on `CLOCK_MONOTONIC`.
+fn publish(
+    publisher: &Publisher<Ipc, [u64], BatchHeader>,
+    notifier: &Notifier<Ipc>,
+    mut header: BatchHeader,
+    tags: &[u64],
+) -> Result<u64> {
+    let sample = publisher
+        .loan_slice_uninit(tags.len())
+        .map_err(|e| anyhow::anyhow!("loan a slice of {} tags: {e:?}", tags.len()))?;
+    let mut sample = sample.write_from_fn(|i| tags[i]);
+    header.publish_time_ns = monotonic_ns();
+    *sample.user_header_mut() = header;
+    sample
+        .send()
+        .map_err(|e| anyhow::anyhow!("send batch: {e:?}"))?;
+    if let Err(e) = notifier.notify() {
+        bail!("notify: {e:?}");
+    }
+    Ok(header.publish_time_ns)
+}

@@ -1,0 +1,437 @@
+//! One link's feed into the streaming correlator.
+//!
+//! The four streams arrive independently, each in its own order; the [`Correlator`] buffers
+//! each channel and computes an interval only once every channel is complete past it, so the
+//! interleaving of the streams never changes an estimate. What this module adds:
+//!
+//! - **Completeness from the headers.** A batch holds the tags of a fixed span of its party's
+//!   clock, and the next batch starts after it, so once a batch with last tag `l` has arrived
+//!   every tag of its channel before `l + 1` has been delivered. (An empty batch declares
+//!   nothing; the next non-empty one does.)
+//! - **A grid that depends on the stream contents only.** Interval edges are multiples of the
+//!   interval on B's clock: the grid origin is the first multiple at or after the first B tag
+//!   the feed sees. A correlator that joins a live stream lands on the same grid as one that saw
+//!   it from the start. A's batches that arrive before any B batch wait in the feed.
+//! - **Restarts.** A new epoch on any stream (its producer restarted) resets the link: a fresh
+//!   correlator on a fresh grid that re-acquires. A batch that the correlator rejects (tags out
+//!   of order, which a sane producer never sends) resets it too, and is reported.
+//! - **Predicted states by time.** Link states are kept in time order, whenever they arrive,
+//!   and handed to every correlator the link starts; the correlator interpolates them at each
+//!   interval's time.
+
+use std::collections::VecDeque;
+
+use skyclock_correlate::{AuxSample, CorrelateError, Correlator, CorrelatorParams, Estimate};
+use skyclock_wire::{Channel, Party};
+
+use crate::convert::{core_channel, stream_index};
+use crate::sequence::{Arrival, StreamSeq};
+
+/// Most A batches held while no B batch has fixed the grid; older ones are dropped (counted).
+pub const MAX_PENDING_BATCHES: usize = 4096;
+/// Most predicted states kept for a correlator the link starts later.
+pub const MAX_KEPT_STATES: usize = 1 << 16;
+
+/// Why a batch did not go into the correlator.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum FeedError {
+    /// The correlator rejected the batch; the link was reset and re-acquires.
+    #[error("the correlator rejected a batch of {party}/{channel}: {source}; link reset")]
+    Rejected {
+        /// The batch's party.
+        party: Party,
+        /// The batch's channel.
+        channel: Channel,
+        /// The correlator's error.
+        source: CorrelateError,
+    },
+    /// The correlator's parameters are invalid.
+    #[error("invalid correlator parameters: {0}")]
+    Params(CorrelateError),
+}
+
+/// One link's streams, grid and correlator.
+#[derive(Debug)]
+pub struct LinkFeed {
+    params: CorrelatorParams,
+    corr: Option<Correlator>,
+    streams: [StreamSeq; 4],
+    /// A's batches waiting for the grid, with their epochs.
+    pending: VecDeque<(Party, Channel, u64, Vec<u64>)>,
+    /// The epoch of each stream whose data the current correlator holds.
+    corr_epochs: [Option<u64>; 4],
+    states: VecDeque<AuxSample>,
+    resets: u64,
+    rejected: u64,
+    dropped_pending: u64,
+    tags_in: u64,
+}
+
+impl LinkFeed {
+    /// A feed whose correlators use `params` (its `grid_origin_ps` is replaced by the grid
+    /// rule above).
+    pub fn new(params: CorrelatorParams) -> Result<LinkFeed, FeedError> {
+        params.validate().map_err(FeedError::Params)?;
+        Ok(LinkFeed {
+            params,
+            corr: None,
+            streams: Default::default(),
+            pending: VecDeque::new(),
+            corr_epochs: [None; 4],
+            states: VecDeque::new(),
+            resets: 0,
+            rejected: 0,
+            dropped_pending: 0,
+            tags_in: 0,
+        })
+    }
+
+    /// Accounts for and feeds one batch: `tags_ps` sorted, of `party`'s `channel`, with the
+    /// header's `epoch` and `sequence`.
+    pub fn push_batch(
+        &mut self,
+        party: Party,
+        channel: Channel,
+        epoch: u64,
+        sequence: u64,
+        tags_ps: &[u64],
+    ) -> Result<Arrival, FeedError> {
+        let i = stream_index(party, channel);
+        let arrival = self.streams[i].observe(epoch, sequence);
+        if arrival == Arrival::Stale {
+            return Ok(arrival);
+        }
+        if let Arrival::NewEpoch { previous, .. } = arrival {
+            // Only a correlator holding the old epoch's data of this stream must go; the other
+            // streams' data since a reset belong to their current epochs and are kept.
+            if self.corr_epochs[i] == Some(previous) {
+                self.reset();
+            }
+            self.pending.retain(|&(_, _, e, _)| e != previous);
+        }
+        self.tags_in += tags_ps.len() as u64;
+        if tags_ps.is_empty() {
+            return Ok(arrival);
+        }
+        if self.corr.is_none() {
+            if party == Party::A {
+                if self.pending.len() == MAX_PENDING_BATCHES {
+                    self.pending.pop_front();
+                    self.dropped_pending += 1;
+                }
+                self.pending
+                    .push_back((party, channel, epoch, tags_ps.to_vec()));
+                return Ok(arrival);
+            }
+            self.start(tags_ps[0])?;
+        }
+        self.push_into(party, channel, epoch, tags_ps)?;
+        Ok(arrival)
+    }
+
+    /// Adds a predicted state at `time_ps` (B's clock; sim time is used, the clocks differ by
+    /// far less than the states change over). States at or before the newest one kept are
+    /// ignored (a restarted geometry service repeats some).
+    pub fn push_state(&mut self, sample: AuxSample) {
+        if self
+            .states
+            .back()
+            .is_some_and(|l| sample.time_ps <= l.time_ps)
+        {
+            return;
+        }
+        if self.states.len() == MAX_KEPT_STATES {
+            self.states.pop_front();
+        }
+        self.states.push_back(sample);
+        if let Some(c) = &mut self.corr {
+            // Ordered and finite by construction above; a non-finite one is refused and skipped.
+            let _ = c.push_aux(sample);
+        }
+    }
+
+    /// The next estimate, if its interval's data are complete.
+    pub fn poll(&mut self) -> Option<Estimate> {
+        self.corr.as_mut()?.poll()
+    }
+
+    /// The accounting of one stream.
+    pub fn stream(&self, party: Party, channel: Channel) -> &StreamSeq {
+        &self.streams[stream_index(party, channel)]
+    }
+
+    /// Batches received over the four streams.
+    pub fn batches_received(&self) -> u64 {
+        self.streams.iter().map(StreamSeq::received).sum()
+    }
+
+    /// Batches lost in gaps over the four streams.
+    pub fn batches_lost(&self) -> u64 {
+        self.streams.iter().map(StreamSeq::lost).sum()
+    }
+
+    /// Tags received over the four streams.
+    pub fn tags_received(&self) -> u64 {
+        self.tags_in
+    }
+
+    /// How often the link was reset (producer restarts and rejected batches).
+    pub fn resets(&self) -> u64 {
+        self.resets
+    }
+
+    /// Batches the correlator rejected.
+    pub fn rejected(&self) -> u64 {
+        self.rejected
+    }
+
+    /// A batches dropped while waiting for the first B batch.
+    pub fn dropped_pending(&self) -> u64 {
+        self.dropped_pending
+    }
+
+    /// The grid origin of the current correlator, ps on B's clock, once a B batch fixed it.
+    pub fn grid_origin_ps(&self) -> Option<u64> {
+        self.corr.as_ref().map(|c| c.params().grid_origin_ps)
+    }
+
+    fn reset(&mut self) {
+        if self.corr.take().is_some() {
+            self.resets += 1;
+        }
+        self.corr_epochs = [None; 4];
+    }
+
+    fn start(&mut self, first_b_ps: u64) -> Result<(), FeedError> {
+        let i = self.params.interval_ps;
+        let mut params = self.params.clone();
+        params.grid_origin_ps = first_b_ps.div_ceil(i) * i;
+        let mut corr = Correlator::new(params).map_err(FeedError::Params)?;
+        for s in &self.states {
+            let _ = corr.push_aux(*s);
+        }
+        self.corr = Some(corr);
+        while let Some((p, c, e, tags)) = self.pending.pop_front() {
+            self.push_into(p, c, e, &tags)?;
+        }
+        Ok(())
+    }
+
+    fn push_into(
+        &mut self,
+        party: Party,
+        channel: Channel,
+        epoch: u64,
+        tags: &[u64],
+    ) -> Result<(), FeedError> {
+        let Some(corr) = &mut self.corr else {
+            return Ok(());
+        };
+        // B's tags before the grid origin belong to no interval.
+        let from = if party == Party::B {
+            tags.partition_point(|&t| t < corr.params().grid_origin_ps)
+        } else {
+            0
+        };
+        let Some(&last) = tags.last() else {
+            return Ok(());
+        };
+        match corr.push(core_channel(party, channel), &tags[from..], last + 1) {
+            Ok(()) => {
+                self.corr_epochs[stream_index(party, channel)] = Some(epoch);
+                Ok(())
+            }
+            Err(source) => {
+                self.rejected += 1;
+                self.reset();
+                self.pending.clear();
+                Err(FeedError::Rejected {
+                    party,
+                    channel,
+                    source,
+                })
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use skyclock_correlate::{AcquireParams, Status};
+
+    const T_AB: u64 = 7_000_000;
+    const T_BA: u64 = 3_000_000;
+    const SPAN: u64 = 3_000_000_000_000;
+    const BATCH: u64 = 10_000_000_000;
+
+    /// A static link: pair births at pseudo-random times (an LCG), 20 000/s, both directions;
+    /// delta = (T_AB - T_BA) / 2 = 2 us. Returns the four channels' tags in stream order.
+    fn link(offset_ps: u64) -> [Vec<u64>; 4] {
+        let mut x = 1u64;
+        let mut births: Vec<u64> = (0..60_000)
+            .map(|_| {
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                offset_ps + (x >> 16) % SPAN
+            })
+            .collect();
+        births.sort_unstable();
+        let a_local = births.clone();
+        let b_remote = births.iter().map(|t| t + T_AB).collect();
+        let b_local = births.clone();
+        let a_remote = births.iter().map(|t| t + T_BA).collect();
+        [a_local, a_remote, b_local, b_remote]
+    }
+
+    fn params() -> CorrelatorParams {
+        CorrelatorParams {
+            interval_ps: 100_000_000_000,
+            acquisition_intervals: 5,
+            acquire: AcquireParams {
+                offset_range_ps: 1e8,
+                ..AcquireParams::default()
+            },
+            ..CorrelatorParams::default()
+        }
+    }
+
+    /// Cuts a channel into batches at fixed multiples of `batch` ps.
+    fn cut(tags: &[u64], batch: u64) -> Vec<Vec<u64>> {
+        let mut out: Vec<Vec<u64>> = Vec::new();
+        let mut edge = None;
+        for &t in tags {
+            let e = t / batch;
+            if edge != Some(e) {
+                out.push(Vec::new());
+                edge = Some(e);
+            }
+            out.last_mut().unwrap().push(t);
+        }
+        out
+    }
+
+    /// Feeds the link, stream by stream in the order `order` gives (round-robin over the
+    /// streams it names), and returns the estimates.
+    fn run(
+        feed: &mut LinkFeed,
+        chans: &[Vec<u64>; 4],
+        batch: u64,
+        order: &[usize],
+    ) -> Vec<Estimate> {
+        let cuts: Vec<Vec<Vec<u64>>> = chans.iter().map(|c| cut(c, batch)).collect();
+        let mut next = [0usize; 4];
+        let mut out = Vec::new();
+        loop {
+            let mut any = false;
+            for &i in order {
+                if let Some(b) = cuts[i].get(next[i]) {
+                    let (p, c) = crate::convert::STREAMS[i];
+                    feed.push_batch(p, c, 1, next[i] as u64, b).unwrap();
+                    next[i] += 1;
+                    any = true;
+                    while let Some(e) = feed.poll() {
+                        out.push(e);
+                    }
+                }
+            }
+            if !any {
+                return out;
+            }
+        }
+    }
+
+    #[test]
+    fn estimates_do_not_depend_on_batching_or_interleaving() {
+        let chans = link(5_000_000_000_000);
+        let mut f1 = LinkFeed::new(params()).unwrap();
+        let e1 = run(&mut f1, &chans, BATCH, &[0, 1, 2, 3]);
+        let mut f2 = LinkFeed::new(params()).unwrap();
+        // B first, with A behind, in batches of another length.
+        let e2 = run(&mut f2, &chans, 3 * BATCH + 7, &[3, 2, 2, 1, 0, 3]);
+        assert!(!e1.is_empty());
+        assert_eq!(e1, e2);
+        let locked: Vec<_> = e1.iter().filter(|e| e.status == Status::Locked).collect();
+        assert!(locked.len() >= 10, "{} locked", locked.len());
+        for e in locked {
+            let d = e.solution.unwrap().delta_ps;
+            assert!((d - 2e6).abs() < 1.0, "delta {d}");
+        }
+        // The grid lies on multiples of the interval.
+        assert_eq!(f1.grid_origin_ps().unwrap() % params().interval_ps, 0);
+        assert_eq!((f1.batches_lost(), f1.resets()), (0, 0));
+    }
+
+    #[test]
+    fn a_new_epoch_resets_the_link_and_it_reacquires() {
+        let chans = link(5_000_000_000_000);
+        let mut feed = LinkFeed::new(params()).unwrap();
+        let first = run(&mut feed, &chans, BATCH, &[0, 1, 2, 3]);
+        // All four producers restart later in time, under a new epoch.
+        let later = link(9_000_000_000_000);
+        let cuts: Vec<Vec<Vec<u64>>> = later.iter().map(|c| cut(c, BATCH)).collect();
+        let mut out = Vec::new();
+        for k in 0..cuts[0].len().max(cuts[2].len()) {
+            for (i, cut) in cuts.iter().enumerate() {
+                if let Some(b) = cut.get(k) {
+                    let (p, c) = crate::convert::STREAMS[i];
+                    feed.push_batch(p, c, 2, k as u64, b).unwrap();
+                    while let Some(e) = feed.poll() {
+                        out.push(e);
+                    }
+                }
+            }
+        }
+        assert_eq!(feed.resets(), 1);
+        assert_eq!(feed.batches_lost(), 0);
+        assert!(first.iter().any(|e| e.status == Status::Locked));
+        // The new correlator starts again at interval 0 of its own grid and locks again.
+        assert_eq!(out[0].interval, 0);
+        assert!(out[0].reference_time_ps > 9_000_000_000_000);
+        assert!(out.iter().any(|e| e.status == Status::Locked));
+    }
+
+    #[test]
+    fn lost_batches_are_counted_and_the_link_goes_on() {
+        let chans = link(5_000_000_000_000);
+        let mut feed = LinkFeed::new(params()).unwrap();
+        let cuts: Vec<Vec<Vec<u64>>> = chans.iter().map(|c| cut(c, BATCH)).collect();
+        let mut out = Vec::new();
+        for k in 0..cuts[0].len() {
+            for (i, cut) in cuts.iter().enumerate() {
+                // B's remote stream loses batches 40 to 44.
+                if i == 3 && (40..45).contains(&k) {
+                    continue;
+                }
+                if let Some(b) = cut.get(k) {
+                    let (p, c) = crate::convert::STREAMS[i];
+                    feed.push_batch(p, c, 1, k as u64, b).unwrap();
+                    while let Some(e) = feed.poll() {
+                        out.push(e);
+                    }
+                }
+            }
+        }
+        let s = feed.stream(Party::B, Channel::Remote);
+        assert_eq!(s.lost(), 5);
+        assert_eq!((s.gaps()[0].first, s.gaps()[0].last), (40, 44));
+        assert_eq!(feed.batches_lost(), 5);
+        assert!(out.len() >= 25);
+    }
+
+    #[test]
+    fn unsorted_tags_are_rejected_and_reset_the_link() {
+        let mut feed = LinkFeed::new(params()).unwrap();
+        // On the grid: the origin is the first tag itself.
+        let t = 200_000_000_000;
+        feed.push_batch(Party::B, Channel::Local, 1, 0, &[t, t + 20])
+            .unwrap();
+        assert_eq!(feed.grid_origin_ps(), Some(t));
+        let err = feed.push_batch(Party::B, Channel::Local, 1, 1, &[t + 30, t + 25]);
+        assert!(matches!(err, Err(FeedError::Rejected { .. })));
+        assert_eq!((feed.rejected(), feed.resets()), (1, 1));
+        assert_eq!(feed.grid_origin_ps(), None);
+    }
+}

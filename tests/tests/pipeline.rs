@@ -1,0 +1,231 @@
+//! Process-level tests of the pipeline: the real binaries over iceoryx2, each run namespaced,
+//! watched and cleaned up (see `skyclock_tests`).
+
+use std::path::Path;
+use std::time::Duration;
+
+use iceoryx2::prelude::*;
+use skyclock_tests::{read_csv, read_json, LinkArgs, Run};
+use skyclock_wire::ports::{create_node, message_publisher, open_message_service, DiscardCounter};
+use skyclock_wire::qos::PubSubQos;
+use skyclock_wire::{names, LinkId, RunId, TruthMsg};
+
+/// Bound on one run of a few seconds of sim time on a loaded 2-core machine.
+const DEADLINE: Duration = Duration::from_secs(240);
+
+/// Starts correlator, geometry and both sources of `l` in `run`; returns their indices.
+fn start(run: &mut Run, l: &LinkArgs, out: &Path) -> [usize; 4] {
+    std::fs::create_dir_all(out).unwrap();
+    let c = run.spawn("correlator", "skyclock-correlator", &l.correlator(run, out));
+    let g = run.spawn("geometry", "skyclock-geometry", &l.geometry(run));
+    let a = run.spawn("source-a", "skyclock-source", &l.source(run, "a"));
+    let b = run.spawn("source-b", "skyclock-source", &l.source(run, "b"));
+    [c, g, a, b]
+}
+
+/// Runs the link to the end and returns the correlator's output directory.
+fn run_to_end(run: &mut Run, l: &LinkArgs, out: &Path) {
+    let [c, g, a, b] = start(run, l, out);
+    run.wait_ok(a);
+    run.wait_ok(b);
+    run.wait_ok(c);
+    // The geometry service leaves once its subscriber is gone.
+    run.wait_ok(g);
+}
+
+/// The truth at `t` from B's truth CSV, interpolated linearly.
+fn truth_at(truth: &[(u64, f64)], t: u64) -> f64 {
+    let i = truth.partition_point(|&(x, _)| x < t);
+    match (i.checked_sub(1).map(|j| truth[j]), truth.get(i)) {
+        (Some((t0, d0)), Some(&(t1, d1))) if t1 > t0 => {
+            d0 + (d1 - d0) * (t - t0) as f64 / (t1 - t0) as f64
+        }
+        (_, Some(&(_, d))) | (Some((_, d)), None) => d,
+        (None, None) => panic!("empty truth"),
+    }
+}
+
+fn truth(run: &Run) -> Vec<(u64, f64)> {
+    read_csv(&run.dir.join("truth.csv"))
+        .iter()
+        .map(|r| {
+            (
+                r["b_time_ps"].parse().unwrap(),
+                r["delta_ps"].parse().unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn an_end_to_end_run_recovers_the_injected_delta_within_three_sigma() {
+    let l = LinkArgs {
+        link: "e2e".into(),
+        duration_s: 4.0,
+        seed: 7,
+    };
+    let mut run = Run::new("e2e", &["e2e"], DEADLINE);
+    let out = run.dir.join("out");
+    run_to_end(&mut run, &l, &out);
+    let report = read_json(&out.join("report.json"));
+    let link = &report["links"][0];
+    assert_eq!(link["link"], "e2e");
+    assert_eq!(link["status"], "locked", "{link}");
+    assert_eq!(link["batches_lost"], 0, "{link}");
+    for key in ["ipc_ns", "processing_ns", "end_to_end_ns"] {
+        assert!(
+            report["latency"][key]["count"].as_u64().unwrap() > 0,
+            "{key}"
+        );
+    }
+    // Every locked estimate against the truth at its reference time: the injected offset
+    // (4.2 us plus 3e-10 of drift since the epoch) within 3 sigma.
+    let truth = truth(&run);
+    let est = read_csv(&out.join("estimates-e2e.csv"));
+    let locked: Vec<_> = est.iter().filter(|r| r["status"] == "locked").collect();
+    assert!(
+        locked.len() >= 20,
+        "{} locked of {}",
+        locked.len(),
+        est.len()
+    );
+    let mut within = 0;
+    for r in &locked {
+        let t: u64 = r["reference_time_ps"].parse().unwrap();
+        let d: f64 = r["delta_ps"].parse().unwrap();
+        let s: f64 = r["sigma_ps"].parse().unwrap();
+        let tr = truth_at(&truth, t);
+        assert!(
+            (tr - 4.2e6 - 3e-10 * t as f64).abs() < 1.0,
+            "the truth is the injected offset"
+        );
+        assert!(
+            (d - tr).abs() <= 5.0 * s,
+            "delta {d} vs truth {tr}, sigma {s}"
+        );
+        within += usize::from((d - tr).abs() <= 3.0 * s);
+    }
+    assert!(
+        within as f64 >= 0.95 * locked.len() as f64,
+        "{within} of {} within 3 sigma",
+        locked.len()
+    );
+    let last = report["links"][0]["delta_est_ps"].as_f64().unwrap();
+    let t_last = report["links"][0]["reference_time_ps"].as_u64().unwrap();
+    let sigma = report["links"][0]["sigma_ps"].as_f64().unwrap();
+    assert!((last - truth_at(&truth, t_last)).abs() <= 3.0 * sigma);
+}
+
+#[test]
+fn the_correlators_estimates_do_not_change_when_the_truth_service_carries_garbage() {
+    let l = LinkArgs {
+        link: "tg".into(),
+        duration_s: 3.0,
+        seed: 11,
+    };
+    let mut clean = Run::new("tgc", &["tg"], DEADLINE);
+    let out_clean = clean.dir.join("out");
+    run_to_end(&mut clean, &l, &out_clean);
+
+    let mut dirty = Run::new("tgd", &["tg"], DEADLINE);
+    let out_dirty = dirty.dir.join("out");
+    // A second truth publisher, in this process, with wrong values on the run's truth service.
+    let node = create_node(
+        &format!("skyclock-test-garbage-{}", dirty.id),
+        SignalHandlingMode::Disabled,
+    )
+    .unwrap();
+    let run_id = RunId::new(&dirty.id).unwrap();
+    let link = LinkId::new("tg").unwrap();
+    let svc = open_message_service::<TruthMsg>(
+        &node,
+        &names::truth(&run_id, &link).unwrap(),
+        &PubSubQos::TRUTH,
+    )
+    .unwrap();
+    let discards = DiscardCounter::default();
+    let garbage =
+        message_publisher(&svc, &PubSubQos::TRUTH, Duration::from_millis(1), &discards).unwrap();
+    let [c, g, a, b] = start(&mut dirty, &l, &out_dirty);
+    let mut sent = 0u64;
+    while dirty.running(a) || dirty.running(b) {
+        garbage
+            .send_copy(TruthMsg {
+                link_id: link,
+                b_time_ps: sent * 1_000_000,
+                delta_ps: -1e9 - sent as f64,
+                t_ab_ps: f64::NAN,
+                t_ba_ps: 1e12,
+                range_rate_mps: 7e3,
+                nonreciprocity_ps: -5e5,
+            })
+            .unwrap();
+        sent += 1;
+        // The correlator never subscribes to the truth.
+        assert_eq!(svc.dynamic_config().number_of_subscribers(), 0);
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    dirty.wait_ok(a);
+    dirty.wait_ok(b);
+    dirty.wait_ok(c);
+    dirty.wait_ok(g);
+    assert!(sent > 0);
+    let e_clean = std::fs::read_to_string(out_clean.join("estimates-tg.csv")).unwrap();
+    let e_dirty = std::fs::read_to_string(out_dirty.join("estimates-tg.csv")).unwrap();
+    assert!(e_clean.lines().count() > 10);
+    assert!(e_clean.contains(",locked,"));
+    assert_eq!(
+        e_clean, e_dirty,
+        "estimates differ with garbage on the truth service"
+    );
+    for r in [&out_clean, &out_dirty] {
+        assert_eq!(
+            read_json(&r.join("report.json"))["links"][0]["batches_lost"],
+            0
+        );
+    }
+}
+
+#[test]
+fn no_shared_memory_of_the_run_is_left_even_after_kill_9() {
+    let l = LinkArgs {
+        link: "shm".into(),
+        duration_s: 30.0,
+        seed: 3,
+    };
+    // A normal run, cleaned up: nothing left.
+    {
+        let mut run = Run::new("shm", &["shm"], DEADLINE);
+        let short = LinkArgs {
+            link: "shm".into(),
+            duration_s: 1.5,
+            seed: 3,
+        };
+        let out = run.dir.join("out");
+        run_to_end(&mut run, &short, &out);
+        run.cleanup();
+        assert_eq!(run.leftovers(), Vec::<String>::new());
+    }
+    // Every process killed with SIGKILL mid-run: the cleanup still leaves nothing.
+    let mut run = Run::new("shk", &["shm"], DEADLINE);
+    let out = run.dir.join("out");
+    let procs = start(&mut run, &l, &out);
+    // Mid-run: once the correlator has written a few estimates.
+    let csv = out.join("estimates-shm.csv");
+    while std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count()) < 5 {
+        assert!(run.running(procs[0]), "the correlator stopped early");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(
+        !run.leftovers().is_empty(),
+        "the run's services exist while it runs"
+    );
+    for &p in &procs {
+        run.signal(p, libc::SIGKILL);
+    }
+    for &p in &procs {
+        run.wait(p);
+    }
+    run.cleanup();
+    assert_eq!(run.leftovers(), Vec::<String>::new());
+}

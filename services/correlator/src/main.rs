@@ -262,11 +262,13 @@ fn run(args: Args) -> Result<()> {
                     Duration::from_millis(100),
                 )
                 .map_err(iox("wait"))?;
-            if matches!(
-                r,
-                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-            ) {
-                break;
+            // `Interrupt` is any EINTR of the wait, also the one Linux gives an epoll wait
+            // when a stopped process is continued (SIGSTOP, then SIGCONT): no reason to stop.
+            // A SIGINT or SIGTERM sets the termination flag, which `node.wait` reports.
+            match r {
+                WaitSetRunResult::TerminationRequest => break,
+                WaitSetRunResult::Interrupt if node.wait(Duration::ZERO).is_err() => break,
+                _ => {}
             }
             for l in &listeners {
                 l.try_wait(|_| {}).map_err(iox("drain listener"))?;

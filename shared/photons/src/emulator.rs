@@ -91,8 +91,6 @@ struct Ev {
     arrival: f64,
     /// Jittered arrival time after `base`, ps.
     jittered: f64,
-    /// Arrival time from the batch anchor, ps, for ordering only.
-    t: f64,
 }
 
 impl Ev {
@@ -225,7 +223,7 @@ impl Emulator {
             loop {
                 self.detections(local, anchor, lo - lookback, first_hi, &det);
                 if let Some(first) =
-                    dead_time_start(&self.merged, lo - lookback, lo, det.dead_time_ps)
+                    dead_time_start(&self.merged, anchor, lo - lookback, lo, det.dead_time_ps)
                 {
                     sink.feed(&self.merged[first..], dest);
                     break;
@@ -645,7 +643,6 @@ fn gen<const THIN: bool>(
                 base: slot_edge,
                 arrival,
                 jittered: arrival + jitter_ps * z,
-                t: from_anchor,
             });
         }
     }
@@ -686,20 +683,27 @@ fn merge2(a: &[Ev], b: &[Ev], out: &mut Vec<Ev>) {
 /// The index from which the dead-time chain is determined: the first detection preceded by a
 /// gap of at least the dead time (measured from `gen_lo` for the first). Such a detection is
 /// accepted whatever came before. `None` if the chain is still undetermined at `needed_from`.
-fn dead_time_start(ev: &[Ev], gen_lo: f64, needed_from: f64, dead_ps: f64) -> Option<usize> {
+fn dead_time_start(
+    ev: &[Ev],
+    anchor: i64,
+    gen_lo: f64,
+    needed_from: f64,
+    dead_ps: f64,
+) -> Option<usize> {
     if dead_ps <= 0.0 {
         return Some(0);
     }
     for (i, e) in ev.iter().enumerate() {
+        let t = (e.base - anchor) as f64 + e.arrival;
         let gap = if i == 0 {
-            e.t - gen_lo
+            t - gen_lo
         } else {
             e.since(&ev[i - 1])
         };
         if gap >= dead_ps {
             return Some(i);
         }
-        if e.t >= needed_from {
+        if t >= needed_from {
             return None;
         }
     }

@@ -204,11 +204,15 @@ impl Run {
     /// The run's services and nodes still present (`skyclock-ctl check`).
     pub fn leftovers(&self) -> Vec<String> {
         let links = self.links.join(",");
-        let (out, _) = self.ctl(&["check", "--run-id", &self.id, "--links", &links]);
-        out.lines()
+        let (out, ok) = self.ctl(&["check", "--run-id", &self.id, "--links", &links]);
+        let left: Vec<String> = out
+            .lines()
             .filter(|l| l.starts_with("left:"))
             .map(str::to_owned)
-            .collect()
+            .collect();
+        // A check that failed without naming anything did not check: never read that as clean.
+        assert!(ok || !left.is_empty(), "skyclock-ctl check failed: {out}");
+        left
     }
 
     /// Kills and reaps every process still running, then removes the run's iceoryx2

@@ -119,7 +119,9 @@ fn leftovers(a: &RunArgs) -> Result<Vec<String>> {
             }
         }
     }
-    let run_str = run.to_string();
+    // Node names end in `-<run>` or hold `-<run>-` (see the services): match on the dashes, so
+    // that run `x-1` never claims the nodes of run `x-12`.
+    let (tail, inner) = (format!("-{run}"), format!("-{run}-"));
     Node::<Ipc>::list(Config::global_config(), |state| {
         let (kind, name) = match &state {
             NodeState::Alive(v) => ("alive", v.details().as_ref().map(|d| d.name().to_string())),
@@ -127,7 +129,7 @@ fn leftovers(a: &RunArgs) -> Result<Vec<String>> {
             NodeState::Inaccessible(_) | NodeState::Undefined(_) => ("unknown", None),
         };
         if let Some(n) = name {
-            if n.contains(&run_str) {
+            if n.ends_with(&tail) || n.contains(&inner) {
                 left.push(format!("{kind} node {n}"));
             }
         }

@@ -72,14 +72,20 @@ fn main() {
     }
 }
 
-/// The wire message of a predicted state.
-fn state_msg(link_id: LinkId, st: &LinkState) -> LinkStateMsg {
+/// The wire message of a predicted state. The non-reciprocity is passed only when the
+/// scenario's profile corrects it (model.md section 1): the paper profile's photons fly on
+/// reciprocal light times, so subtracting the exact value there would bias delta by it.
+fn state_msg(link_id: LinkId, st: &LinkState, nonreciprocity_correction: bool) -> LinkStateMsg {
     LinkStateMsg {
         link_id,
         sim_time_ps: (st.t_s * 1e12).round() as u64,
         range_m: st.range_m,
         range_rate_mps: st.range_rate_mps,
-        nonreciprocity_ps: st.nonreciprocity_s * 1e12,
+        nonreciprocity_ps: if nonreciprocity_correction {
+            st.nonreciprocity_s * 1e12
+        } else {
+            0.0
+        },
         transmission_ab: st.transmission_ab,
         transmission_ba: st.transmission_ba,
         kappa_a_local: st.kappa_a_local,
@@ -169,7 +175,11 @@ fn run(args: Args) -> Result<()> {
         for l in &links {
             let st = link_state(&scenario, &constellation, &l.link, t);
             publisher
-                .send_copy(state_msg(l.id, &st))
+                .send_copy(state_msg(
+                    l.id,
+                    &st,
+                    scenario.link.nonreciprocity_correction,
+                ))
                 .map_err(|e| anyhow::anyhow!("send link state: {e:?}"))?;
             sent += 1;
         }

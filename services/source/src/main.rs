@@ -147,7 +147,9 @@ fn run(args: Args) -> Result<()> {
     let scenario = skyclock_world::load_scenario(&args.scenario)?;
     let link = Link::Ground {
         station: Station::parse(&args.station, &scenario).context("--station")?,
-        sat: SatId::parse(&args.sat).context("--sat")?,
+        sat: skyclock_sky::Constellation::new(&scenario)
+            .check(SatId::parse(&args.sat).context("--sat")?)
+            .context("--sat")?,
     };
     let mut cfg = LinkConfig::from_sky(&scenario, &link, args.seed);
     cfg.b.clock.offset_ps = args.delta_ps;

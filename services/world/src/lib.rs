@@ -61,9 +61,14 @@ impl LinkSpec {
             .split_once('~')
             .with_context(|| format!("link {text:?}: expected A~B after '='"))?;
         let id = LinkId::new(id.trim()).with_context(|| format!("link {text:?}"))?;
-        let sat_b = SatId::parse(b).with_context(|| format!("link {text:?}: end B"))?;
+        let c = skyclock_sky::Constellation::new(s);
+        let sat = |t: &str| -> Result<SatId> { Ok(c.check(SatId::parse(t)?)?) };
+        let sat_b = sat(b).with_context(|| format!("link {text:?}: end B"))?;
         let link = match SatId::parse(a) {
-            Ok(sat_a) => Link::between_sats(sat_a, sat_b),
+            Ok(_) => Link::between_sats(
+                sat(a).with_context(|| format!("link {text:?}: end A"))?,
+                sat_b,
+            ),
             Err(_) => Link::Ground {
                 station: Station::parse(a.trim(), s)
                     .with_context(|| format!("link {text:?}: end A"))?,

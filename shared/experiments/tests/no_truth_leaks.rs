@@ -7,7 +7,7 @@ use std::collections::{HashMap, HashSet};
 use std::process::Command;
 
 #[test]
-fn correlate_depends_on_neither_sky_nor_photons() {
+fn the_receiving_side_depends_on_neither_sky_nor_photons() {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let out = Command::new(cargo)
         .args(["metadata", "--format-version", "1", "--locked", "--offline"])
@@ -40,27 +40,38 @@ fn correlate_depends_on_neither_sky_nor_photons() {
             (n["id"].as_str().unwrap(), deps)
         })
         .collect();
-    let start = name_of
-        .iter()
-        .find(|(_, n)| **n == "skyclock-correlate")
-        .map(|(id, _)| *id)
-        .expect("skyclock-correlate in the workspace");
-    let mut seen = HashSet::new();
-    let mut stack = vec![start];
-    while let Some(id) = stack.pop() {
-        if seen.insert(id) {
-            stack.extend(nodes.get(id).into_iter().flatten().copied());
+    // Every crate on the receiving side: the correlation core, the pipeline library and the
+    // correlator service. None may reach the sky model, the emulator, the experiments (which
+    // hold the truth) or the world-side services' library.
+    for receiver in [
+        "skyclock-correlate",
+        "skyclock-pipeline",
+        "skyclock-correlator",
+    ] {
+        let start = name_of
+            .iter()
+            .find(|(_, n)| **n == receiver)
+            .map(|(id, _)| *id)
+            .unwrap_or_else(|| panic!("{receiver} in the workspace"));
+        let mut seen = HashSet::new();
+        let mut stack = vec![start];
+        while let Some(id) = stack.pop() {
+            if seen.insert(id) {
+                stack.extend(nodes.get(id).into_iter().flatten().copied());
+            }
         }
-    }
-    let names: HashSet<&str> = seen.iter().map(|id| name_of[id]).collect();
-    assert!(
-        names.contains("realfft"),
-        "the walk found the FFT crate: {names:?}"
-    );
-    for forbidden in ["skyclock-sky", "skyclock-photons", "skyclock-experiments"] {
+        let names: HashSet<&str> = seen.iter().map(|id| name_of[id]).collect();
         assert!(
-            !names.contains(forbidden),
-            "skyclock-correlate reaches {forbidden}"
+            names.contains("realfft"),
+            "the walk from {receiver} found the FFT crate: {names:?}"
         );
+        for forbidden in [
+            "skyclock-sky",
+            "skyclock-photons",
+            "skyclock-experiments",
+            "skyclock-world",
+        ] {
+            assert!(!names.contains(forbidden), "{receiver} reaches {forbidden}");
+        }
     }
 }

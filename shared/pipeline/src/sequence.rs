@@ -102,7 +102,8 @@ impl StreamSeq {
             }
         };
         self.epoch = Some(epoch);
-        self.next = sequence + 1;
+        // A corrupt header at u64::MAX must not overflow: saturate, the next batch is a gap.
+        self.next = sequence.saturating_add(1);
         self.received += 1;
         arrival
     }

@@ -49,7 +49,7 @@ pub fn figures_of_merit(trace_s: &[f32], step_s: f64) -> Figures {
     let mean_p = |thr: f64| {
         let (mut sum, mut n) = (0.0, 0usize);
         for &v in trace_s {
-            if (v as f64) < thr && v > 0.0 {
+            if v < thr as f32 && v > 0.0 {
                 sum += precision(v as f64);
                 n += 1;
             }
@@ -60,7 +60,8 @@ pub fn figures_of_merit(trace_s: &[f32], step_s: f64) -> Figures {
     let mut last: Option<usize> = None;
     let mut gap = 0usize;
     for (i, &v) in trace_s.iter().enumerate() {
-        if (v as f64) < EVENT_THRESHOLD_S {
+        // The same f32 comparison as the inter-orbit report, so both count the same events.
+        if v < EVENT_THRESHOLD_S as f32 {
             events += 1;
             if let Some(l) = last {
                 gap = gap.max(i - l);

@@ -124,6 +124,9 @@ struct LinkResult {
     locked: u64,
 }
 
+/// Messages the receiving thread may queue for the correlating thread before it blocks.
+const WORKER_QUEUE: usize = 1024;
+
 fn main() {
     init_tracing();
     if let Err(e) = run(Args::parse()) {
@@ -206,8 +209,11 @@ fn run(args: Args) -> Result<()> {
 
     // The correlating thread: a single poll can take longer than the backpressure deadline
     // (an acquisition over its span), so receiving must not wait for it, or the sources would
-    // discard batches meanwhile.
-    let (tx, rx) = mpsc::channel::<Msg>();
+    // discard batches meanwhile. The queue is bounded (`WORKER_QUEUE` messages, a few seconds of
+    // a link's batches): if correlating falls behind for longer, receiving blocks, the
+    // subscribers' buffers fill, and the sources' backpressure deadline discards with a count,
+    // instead of this process growing without limit.
+    let (tx, rx) = mpsc::sync_channel::<Msg>(WORKER_QUEUE);
     let worker = {
         let (run_id, link_ids, params) = (run_id, link_ids.clone(), params.clone());
         let out_dir = args.out_dir.clone();
@@ -315,7 +321,7 @@ fn run(args: Args) -> Result<()> {
 fn receive_all(
     ports: &mut [Vec<StreamPort>],
     ls_sub: &Subscriber<Ipc, LinkStateMsg, ()>,
-    tx: &mpsc::Sender<Msg>,
+    tx: &mpsc::SyncSender<Msg>,
 ) -> Result<usize> {
     let mut n = 0;
     let send = |m: Msg| {

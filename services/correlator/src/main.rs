@@ -122,6 +122,8 @@ struct LinkResult {
     last_locked: Option<SyncEstimateMsg>,
     estimates: u64,
     locked: u64,
+    /// (interval, delta ps) of every locked estimate, for the stability analysis at exit.
+    locked_series: Vec<(u64, f64)>,
 }
 
 /// Messages the receiving thread may queue for the correlating thread before it blocks.
@@ -395,6 +397,7 @@ fn correlate(
                 last_locked: None,
                 estimates: 0,
                 locked: 0,
+                locked_series: Vec::new(),
             },
             publisher,
             notifier,
@@ -450,9 +453,34 @@ fn correlate(
     let mut out = Vec::new();
     for mut l in links {
         l.csv.flush()?;
+        write_stability(out_dir, &l.r, params.interval_ps as f64 / 1e12)?;
         out.push(l.r);
     }
     Ok((out, lat))
+}
+
+/// Writes `stability-<link>.csv`: ADEV and TDEV of the delta estimates over the longest run of
+/// consecutive locked intervals (the clock pair's instability plus the estimator's noise).
+fn write_stability(out_dir: &Path, r: &LinkResult, tau0_s: f64) -> Result<()> {
+    let run = skyclock_pipeline::stability::longest_run(&r.locked_series);
+    let x: Vec<f64> = run.iter().map(|&(_, d)| d * 1e-12).collect();
+    let path = out_dir.join(format!("stability-{}.csv", r.id));
+    let mut f =
+        BufWriter::new(File::create(&path).with_context(|| format!("create {}", path.display()))?);
+    writeln!(f, "tau_s,adev,tdev_ps,terms,samples")?;
+    for p in skyclock_pipeline::stability::stability(&x, tau0_s) {
+        writeln!(
+            f,
+            "{},{:e},{},{},{}",
+            p.tau_s,
+            p.adev,
+            p.tdev_s * 1e12,
+            p.terms,
+            x.len()
+        )?;
+    }
+    f.flush()?;
+    Ok(())
 }
 
 /// Feeds one batch to its link and publishes the estimates it completes.
@@ -501,6 +529,7 @@ fn feed_batch(
         if e.solution.is_some() {
             l.r.locked += 1;
             l.r.last_locked = Some(msg);
+            l.r.locked_series.push((msg.interval, msg.delta_ps));
         }
         l.r.last = Some(msg);
     }

@@ -9,6 +9,7 @@
 //!   the stream contents only; a producer restart resets the link, which then re-acquires.
 //! - [`latency`]: the latency histograms, their percentile summaries and `.hgrm` text.
 //! - [`convert`]: estimates to wire messages.
+//! - [`stability`]: ADEV and TDEV of the estimates.
 //!
 //! Like the correlation core, it must never depend on the sky model or the photon emulator:
 //! the correlator knows only timestamps and predicted numbers.
@@ -29,3 +30,4 @@ pub mod convert;
 pub mod feed;
 pub mod latency;
 pub mod sequence;
+pub mod stability;

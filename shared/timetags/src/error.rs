@@ -1,0 +1,166 @@
+//! The readers' and writers' errors.
+
+use std::fmt;
+
+/// The stream a timestamp belongs to, for [`ReadError::TimeWentBackwards`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stream {
+    /// A detector channel, as numbered in the file.
+    Channel(u8),
+    /// The PTU sync input.
+    Sync,
+}
+
+impl fmt::Display for Stream {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Channel(c) => write!(f, "channel {c}"),
+            Self::Sync => f.write_str("the sync channel"),
+        }
+    }
+}
+
+/// Why a reader rejected its input. Every variant names the byte offset in the input where the
+/// problem was found; the caller adds the file name.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ReadError {
+    /// The input ends inside a structure.
+    #[error("truncated at byte {offset}: expected {expected}")]
+    Truncated {
+        /// Where the incomplete structure starts.
+        offset: usize,
+        /// What should have been there.
+        expected: &'static str,
+    },
+    /// The input does not start with the format's magic bytes.
+    #[error("wrong magic at byte {offset}: expected {expected}")]
+    BadMagic {
+        /// Where the magic should be.
+        offset: usize,
+        /// The magic the format requires.
+        expected: &'static str,
+    },
+    /// A length field points past the end of the input.
+    #[error(
+        "length at byte {offset} points past the end: {length} bytes announced, {available} left"
+    )]
+    LengthPastEnd {
+        /// Where the length field is.
+        offset: usize,
+        /// The announced length.
+        length: u64,
+        /// The bytes left after the field's structure.
+        available: usize,
+    },
+    /// A PTU tag whose type is not one of the documented tag types, so its size is unknown.
+    #[error(
+        "unknown PTU tag type {tag_type:#010x} at byte {offset}: expected a documented tag type"
+    )]
+    UnknownTagType {
+        /// Where the type field is.
+        offset: usize,
+        /// The type found.
+        tag_type: u32,
+    },
+    /// A PTU record type this crate does not read (T3 modes, unknown hardware).
+    #[error(
+        "unsupported PTU record type {record_type:#010x} at byte {offset}: expected a T2 record type"
+    )]
+    UnsupportedRecordType {
+        /// Where the `TTResultFormat_TTTRRecType` value is.
+        offset: usize,
+        /// The record type found.
+        record_type: u32,
+    },
+    /// A PTU header without a tag the reader needs.
+    #[error("missing PTU header tag {tag} (the header ends at byte {offset})")]
+    MissingTag {
+        /// Where the header ends.
+        offset: usize,
+        /// The missing tag.
+        tag: &'static str,
+    },
+    /// A PTU header tag with a value of the wrong type or out of range.
+    #[error("bad value for PTU tag {tag} at byte {offset}: expected {expected}")]
+    BadTagValue {
+        /// Where the tag starts.
+        offset: usize,
+        /// The tag.
+        tag: &'static str,
+        /// What the value should be.
+        expected: &'static str,
+    },
+    /// A timestamp earlier than the previous one of the same stream.
+    #[error("timestamp goes backwards at byte {offset} on {stream}: {time_ps} ps after {previous_ps} ps, expected non-decreasing times")]
+    TimeWentBackwards {
+        /// Where the record is.
+        offset: usize,
+        /// The stream.
+        stream: Stream,
+        /// The stream's previous time.
+        previous_ps: u64,
+        /// The record's time.
+        time_ps: u64,
+    },
+    /// The overflow counter, or a time built from it, no longer fits in a u64.
+    #[error("overflow counter overflows at byte {offset}: expected times below 2^64 ps")]
+    CounterOverflow {
+        /// Where the record is.
+        offset: usize,
+    },
+    /// A PTU special record on a channel that is neither sync, marker nor overflow.
+    #[error("PTU special record on reserved channel {channel} at byte {offset}: expected 0 (sync), 1-15 (marker) or 63 (overflow)")]
+    ReservedSpecial {
+        /// Where the record is.
+        offset: usize,
+        /// The channel found.
+        channel: u8,
+    },
+    /// A CSV line that is not `channel,timestamp_ps`.
+    #[error("bad CSV line {line} at byte {offset}: expected {expected}")]
+    BadLine {
+        /// Where the line starts.
+        offset: usize,
+        /// The line number, from 1.
+        line: usize,
+        /// What the line should hold.
+        expected: &'static str,
+    },
+}
+
+/// Why a writer cannot represent its input.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum WriteError {
+    /// A channel number the format cannot hold.
+    #[error("channel {channel} cannot be written in {format}: expected a channel up to {max}")]
+    ChannelOutOfRange {
+        /// The format.
+        format: &'static str,
+        /// The channel.
+        channel: u8,
+        /// The format's highest channel.
+        max: u8,
+    },
+    /// A time the format cannot hold.
+    #[error("time {time_ps} ps on channel {channel} cannot be written in {format}: expected at most {max_ps} ps")]
+    TimeOutOfRange {
+        /// The format.
+        format: &'static str,
+        /// The channel.
+        channel: u8,
+        /// The time.
+        time_ps: u64,
+        /// The format's latest time.
+        max_ps: u64,
+    },
+    /// Sync times, which only PTU can hold.
+    #[error("{format} has no sync channel, but the input holds {count} sync times")]
+    SyncUnsupported {
+        /// The format.
+        format: &'static str,
+        /// The number of sync times.
+        count: usize,
+    },
+}

@@ -269,6 +269,14 @@ impl Emulator {
             for k in s0..=s1 {
                 let (n0, n1) = node_pair(&self.outbound, k);
                 let base = (k * slot - anchor) as f64;
+                let sl = Slot {
+                    cfg: &self.cfg,
+                    index: k,
+                    base,
+                    lo,
+                    hi,
+                    jitter_ps: det.jitter_ps,
+                };
                 let rate_local = p.source_rate_hz * p.local.kappa;
                 let pr =
                     |f: f64| kappa_rx * (n0.transmission + (n1.transmission - n0.transmission) * f);
@@ -277,68 +285,44 @@ impl Emulator {
                 // as a process at R kappa (1 - pr_max) that needs no thinning plus a sparse
                 // top-up at R kappa (pr_max - pr_min) thinned to (pr_max - pr(f)).
                 let pr_min = kappa_rx * n0.transmission.min(n1.transmission);
-                gen::<false>(
-                    &self.cfg,
+                sl.draw::<false>(
                     me,
                     Class::LocalOnly,
-                    k,
                     rate_local * (1.0 - pr_max),
                     |_| 1.0,
                     |_| 0.0,
-                    base,
-                    lo,
-                    hi,
-                    det.jitter_ps,
                     0,
                     &mut self.parts[0],
                 );
                 if pr_max > pr_min {
-                    gen::<true>(
-                        &self.cfg,
+                    sl.draw::<true>(
                         me,
                         Class::LocalOnlyTopUp,
-                        k,
                         rate_local * (pr_max - pr_min),
                         |f| (pr_max - pr(f)) / (pr_max - pr_min),
                         |_| 0.0,
-                        base,
-                        lo,
-                        hi,
-                        det.jitter_ps,
                         0,
                         &mut self.parts[3],
                     );
                 }
                 if pr_max > 0.0 {
-                    gen::<true>(
-                        &self.cfg,
+                    sl.draw::<true>(
                         me,
                         Class::Coincident,
-                        k,
                         rate_local * pr_max,
                         |f| pr(f) / pr_max,
                         |_| 0.0,
-                        base,
-                        lo,
-                        hi,
-                        det.jitter_ps,
                         0,
                         &mut self.parts[1],
                     );
                 }
                 if noise_hz > 0.0 {
-                    gen::<false>(
-                        &self.cfg,
+                    sl.draw::<false>(
                         me,
                         Class::LocalNoise,
-                        k,
                         noise_hz,
                         |_| 1.0,
                         |_| 0.0,
-                        base,
-                        lo,
-                        hi,
-                        det.jitter_ps,
                         0,
                         &mut self.parts[2],
                     );
@@ -360,40 +344,36 @@ impl Emulator {
             for k in s0..=s1 {
                 let (n0, n1) = node_pair(&self.inbound, k);
                 let base = (k * slot - anchor) as f64;
+                let sl = Slot {
+                    cfg: &self.cfg,
+                    index: k,
+                    base,
+                    lo,
+                    hi,
+                    jitter_ps: det.jitter_ps,
+                };
                 let pr =
                     |f: f64| kappa_rx * (n0.transmission + (n1.transmission - n0.transmission) * f);
                 let pr_max = kappa_rx * n0.transmission.max(n1.transmission);
                 let tau = |f: f64| n0.tau_ps + (n1.tau_ps - n0.tau_ps) * f;
                 if pr_max > 0.0 {
                     let coinc = q.source_rate_hz * q.local.kappa * pr_max;
-                    gen::<true>(
-                        &self.cfg,
+                    sl.draw::<true>(
                         other,
                         Class::Coincident,
-                        k,
                         coinc,
                         |f| pr(f) / pr_max,
                         tau,
-                        base,
-                        lo,
-                        hi,
-                        det.jitter_ps,
                         1,
                         &mut self.parts[1],
                     );
                     let only = q.source_rate_hz * (1.0 - q.local.kappa) * pr_max;
-                    gen::<true>(
-                        &self.cfg,
+                    sl.draw::<true>(
                         other,
                         Class::RemoteOnly,
-                        k,
                         only,
                         |f| pr(f) / pr_max,
                         tau,
-                        base,
-                        lo,
-                        hi,
-                        det.jitter_ps,
                         0,
                         &mut self.parts[0],
                     );
@@ -403,18 +383,20 @@ impl Emulator {
             if noise_hz > 0.0 {
                 for k in s0..=s1 {
                     let base = (k * slot - anchor) as f64;
-                    gen::<false>(
-                        &self.cfg,
-                        me,
-                        Class::RemoteNoise,
-                        k,
-                        noise_hz,
-                        |_| 1.0,
-                        |_| 0.0,
+                    let sl = Slot {
+                        cfg: &self.cfg,
+                        index: k,
                         base,
                         lo,
                         hi,
-                        det.jitter_ps,
+                        jitter_ps: det.jitter_ps,
+                    };
+                    sl.draw::<false>(
+                        me,
+                        Class::RemoteNoise,
+                        noise_hz,
+                        |_| 1.0,
+                        |_| 0.0,
                         0,
                         &mut self.parts[2],
                     );
@@ -575,75 +557,91 @@ fn truncated_normal(r: &mut Xoshiro256PlusPlus, k: f64) -> f64 {
     }
 }
 
-/// Draws one class of one slot: a Poisson process at `rate_max_hz` thinned by `accept(f)` (f is
-/// the position in the slot, 0 to 1), each kept event delayed by `delay(f)` ps and jittered.
-/// `THIN` is false for processes that keep every event (no acceptance draw).
-/// `z_index` picks which of the class's normals this party uses (the coincident class draws
-/// two, one per detector, so that both parties consume the stream alike).
-#[allow(clippy::too_many_arguments)]
-#[inline]
-fn gen<const THIN: bool>(
-    cfg: &LinkConfig,
-    emitter: Side,
-    class: Class,
-    slot_index: i64,
-    rate_max_hz: f64,
-    accept: impl Fn(f64) -> f64,
-    delay: impl Fn(f64) -> f64,
+/// One slot of one detector's window: its index, its edge from the batch anchor (`base`), the
+/// arrival window `[lo, hi)` and the detector's jitter.
+struct Slot<'a> {
+    cfg: &'a LinkConfig,
+    index: i64,
     base: f64,
     lo: f64,
     hi: f64,
     jitter_ps: f64,
-    z_index: usize,
-    out: &mut Vec<Ev>,
-) {
-    if rate_max_hz <= 0.0 {
-        return;
-    }
-    let slot = cfg.slot_ps as f64;
-    let slot_edge = slot_index * cfg.slot_ps;
-    let mut r = rng::stream(rng::key(&[
-        cfg.link_seed,
-        emitter.key_word(),
-        class.word(),
-        slot_index as u64,
-    ]));
-    let mean_gap_ps = PS_PER_S / rate_max_hz;
-    let k = cfg.jitter_truncation_sigma;
-    let inv_slot = 1.0 / slot;
-    let mut t = 0.0;
-    loop {
-        let gap: f64 = r.sample(Exp1);
-        t += gap * mean_gap_ps;
-        if t >= slot {
-            break;
+}
+
+impl Slot<'_> {
+    /// Draws one class of this slot: a Poisson process at `rate_max_hz` thinned by `accept(f)` (f is
+    /// the position in the slot, 0 to 1), each kept event delayed by `delay(f)` ps and jittered.
+    /// `THIN` is false for processes that keep every event (no acceptance draw).
+    /// `z_index` picks which of the class's normals this party uses (the coincident class draws
+    /// two, one per detector, so that both parties consume the stream alike).
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn draw<const THIN: bool>(
+        &self,
+        emitter: Side,
+        class: Class,
+        rate_max_hz: f64,
+        accept: impl Fn(f64) -> f64,
+        delay: impl Fn(f64) -> f64,
+        z_index: usize,
+        out: &mut Vec<Ev>,
+    ) {
+        let (cfg, slot_index, base, lo, hi, jitter_ps) = (
+            self.cfg,
+            self.index,
+            self.base,
+            self.lo,
+            self.hi,
+            self.jitter_ps,
+        );
+        if rate_max_hz <= 0.0 {
+            return;
         }
-        let f = t * inv_slot;
-        if THIN {
-            let u: f64 = r.random();
-            if u >= accept(f) {
-                continue;
+        let slot = cfg.slot_ps as f64;
+        let slot_edge = slot_index * cfg.slot_ps;
+        let mut r = rng::stream(rng::key(&[
+            cfg.link_seed,
+            emitter.key_word(),
+            class.word(),
+            slot_index as u64,
+        ]));
+        let mean_gap_ps = PS_PER_S / rate_max_hz;
+        let k = cfg.jitter_truncation_sigma;
+        let inv_slot = 1.0 / slot;
+        let mut t = 0.0;
+        loop {
+            let gap: f64 = r.sample(Exp1);
+            t += gap * mean_gap_ps;
+            if t >= slot {
+                break;
             }
-        }
-        let z0 = truncated_normal(&mut r, k);
-        let z = if class == Class::Coincident {
-            let z1 = truncated_normal(&mut r, k);
-            if z_index == 0 {
-                z0
+            let f = t * inv_slot;
+            if THIN {
+                let u: f64 = r.random();
+                if u >= accept(f) {
+                    continue;
+                }
+            }
+            let z0 = truncated_normal(&mut r, k);
+            let z = if class == Class::Coincident {
+                let z1 = truncated_normal(&mut r, k);
+                if z_index == 0 {
+                    z0
+                } else {
+                    z1
+                }
             } else {
-                z1
+                z0
+            };
+            let arrival = t + delay(f);
+            let from_anchor = base + arrival;
+            if from_anchor >= lo && from_anchor < hi {
+                out.push(Ev {
+                    base: slot_edge,
+                    arrival,
+                    jittered: arrival + jitter_ps * z,
+                });
             }
-        } else {
-            z0
-        };
-        let arrival = t + delay(f);
-        let from_anchor = base + arrival;
-        if from_anchor >= lo && from_anchor < hi {
-            out.push(Ev {
-                base: slot_edge,
-                arrival,
-                jittered: arrival + jitter_ps * z,
-            });
         }
     }
 }

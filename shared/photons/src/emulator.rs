@@ -268,15 +268,7 @@ impl Emulator {
             let kappa_rx = self.cfg.party(other).remote.kappa;
             for k in s0..=s1 {
                 let (n0, n1) = node_pair(&self.outbound, k);
-                let base = (k * slot - anchor) as f64;
-                let sl = Slot {
-                    cfg: &self.cfg,
-                    index: k,
-                    base,
-                    lo,
-                    hi,
-                    jitter_ps: det.jitter_ps,
-                };
+                let sl = Slot::new(&self.cfg, k, anchor, (lo, hi), det.jitter_ps);
                 let rate_local = p.source_rate_hz * p.local.kappa;
                 let pr =
                     |f: f64| kappa_rx * (n0.transmission + (n1.transmission - n0.transmission) * f);
@@ -343,15 +335,7 @@ impl Emulator {
             let kappa_rx = det.kappa;
             for k in s0..=s1 {
                 let (n0, n1) = node_pair(&self.inbound, k);
-                let base = (k * slot - anchor) as f64;
-                let sl = Slot {
-                    cfg: &self.cfg,
-                    index: k,
-                    base,
-                    lo,
-                    hi,
-                    jitter_ps: det.jitter_ps,
-                };
+                let sl = Slot::new(&self.cfg, k, anchor, (lo, hi), det.jitter_ps);
                 let pr =
                     |f: f64| kappa_rx * (n0.transmission + (n1.transmission - n0.transmission) * f);
                 let pr_max = kappa_rx * n0.transmission.max(n1.transmission);
@@ -382,15 +366,7 @@ impl Emulator {
             let (s0, s1) = slot_range(anchor, lo, hi, slot);
             if noise_hz > 0.0 {
                 for k in s0..=s1 {
-                    let base = (k * slot - anchor) as f64;
-                    let sl = Slot {
-                        cfg: &self.cfg,
-                        index: k,
-                        base,
-                        lo,
-                        hi,
-                        jitter_ps: det.jitter_ps,
-                    };
+                    let sl = Slot::new(&self.cfg, k, anchor, (lo, hi), det.jitter_ps);
                     sl.draw::<false>(
                         me,
                         Class::RemoteNoise,
@@ -568,7 +544,26 @@ struct Slot<'a> {
     jitter_ps: f64,
 }
 
-impl Slot<'_> {
+impl<'a> Slot<'a> {
+    /// Slot `index` of a detector whose batch is anchored at `anchor` ps, for arrivals in
+    /// `window` (ps from the anchor).
+    fn new(
+        cfg: &'a LinkConfig,
+        index: i64,
+        anchor: i64,
+        window: (f64, f64),
+        jitter_ps: f64,
+    ) -> Self {
+        Slot {
+            cfg,
+            index,
+            base: (index * cfg.slot_ps - anchor) as f64,
+            lo: window.0,
+            hi: window.1,
+            jitter_ps,
+        }
+    }
+
     /// Draws one class of this slot: a Poisson process at `rate_max_hz` thinned by `accept(f)` (f is
     /// the position in the slot, 0 to 1), each kept event delayed by `delay(f)` ps and jittered.
     /// `THIN` is false for processes that keep every event (no acceptance draw).

@@ -53,6 +53,10 @@ pub enum Arrival {
 /// Most gaps kept with their ranges; beyond it gaps are still counted.
 pub const MAX_KEPT_GAPS: usize = 1024;
 
+/// Most retired epochs remembered, so that a late batch of an old epoch is stale, not a
+/// restart back to it.
+pub const MAX_RETIRED_EPOCHS: usize = 16;
+
 /// The accounting of one stream.
 #[derive(Debug, Clone, Default)]
 pub struct StreamSeq {
@@ -64,11 +68,17 @@ pub struct StreamSeq {
     epochs: u64,
     gaps: Vec<Gap>,
     gaps_total: u64,
+    retired: Vec<u64>,
 }
 
 impl StreamSeq {
     /// Accounts for a batch with `epoch` and `sequence`.
     pub fn observe(&mut self, epoch: u64, sequence: u64) -> Arrival {
+        if self.retired.contains(&epoch) {
+            // A batch of a producer that has since restarted, arriving late.
+            self.stale += 1;
+            return Arrival::Stale;
+        }
         let arrival = match self.epoch {
             None => {
                 self.epochs = 1;
@@ -91,6 +101,10 @@ impl StreamSeq {
             }
             Some(previous) => {
                 self.epochs += 1;
+                if self.retired.len() == MAX_RETIRED_EPOCHS {
+                    self.retired.remove(0);
+                }
+                self.retired.push(previous);
                 let gap = (sequence > 0).then(|| {
                     self.record(Gap {
                         epoch,
@@ -229,5 +243,20 @@ mod tests {
         assert_eq!(s.observe(1, 1), Arrival::Stale);
         assert_eq!(s.observe(1, 0), Arrival::Stale);
         assert_eq!((s.received(), s.lost(), s.stale()), (2, 0, 2));
+    }
+
+    #[test]
+    fn a_late_batch_of_a_retired_epoch_is_stale_not_a_restart() {
+        let mut s = StreamSeq::default();
+        s.observe(1, 0);
+        s.observe(1, 1);
+        assert!(matches!(
+            s.observe(2, 0),
+            Arrival::NewEpoch { previous: 1, .. }
+        ));
+        // A batch of epoch 1 that was still in flight.
+        assert_eq!(s.observe(1, 2), Arrival::Stale);
+        assert_eq!(s.observe(2, 1), Arrival::InOrder);
+        assert_eq!((s.received(), s.lost(), s.stale()), (4, 0, 1));
     }
 }

@@ -169,14 +169,18 @@ impl LinkConfig {
         };
         let (a, b, channel) = match link {
             Link::Ground { station, sat } => (
-                party(Motion::Station(station.clone()), l.kappa_ground, 1),
+                party(
+                    Motion::Station(station.clone()),
+                    l.kappa_ground,
+                    station_node_seed(station),
+                ),
                 party(
                     Motion::Satellite {
                         constellation: c.clone(),
                         id: *sat,
                     },
                     l.kappa_sat,
-                    2,
+                    sat_node_seed(*sat),
                 ),
                 Channel::Sky(LinkModel::ground(s, c.telescope_m(*sat))),
             ),
@@ -187,7 +191,7 @@ impl LinkConfig {
                         id: *a,
                     },
                     l.kappa_sat,
-                    1,
+                    sat_node_seed(*a),
                 ),
                 party(
                     Motion::Satellite {
@@ -195,7 +199,7 @@ impl LinkConfig {
                         id: *b,
                     },
                     l.kappa_sat,
-                    2,
+                    sat_node_seed(*b),
                 ),
                 Channel::Sky(LinkModel::sat(s, c.telescope_m(*a), c.telescope_m(*b))),
             ),
@@ -300,6 +304,18 @@ impl LinkConfig {
         check("dead_time_lookback", self.dead_time_lookback, 1.0, 1e6)?;
         Ok(())
     }
+}
+
+/// The clock-noise seed of a ground station: clocks belong to nodes, so every link of the
+/// station sees the same clock. Keyed by the station's name.
+fn station_node_seed(station: &skyclock_sky::Station) -> u64 {
+    let words: Vec<u64> = station.name.bytes().map(u64::from).collect();
+    crate::rng::key(&[&[0x57A7_u64][..], &words].concat())
+}
+
+/// The clock-noise seed of a satellite, keyed by its (orbit, index).
+fn sat_node_seed(id: skyclock_sky::SatId) -> u64 {
+    crate::rng::key(&[0x5A7_u64, id.orbit as u64, id.index as u64])
 }
 
 fn check(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), PhotonError> {

@@ -4,17 +4,16 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
 
 use anyhow::{anyhow, bail, Context, Result};
 use plotters::prelude::*;
-use plotters::style::{register_font, FontStyle};
 use serde::Serialize;
 use skyclock_experiments::nmin::{
     run_nmin, Compensation, NminParams, NminReport, PointResult, PAPER_N_MIN,
 };
 
 use crate::common::{self, Bar, Format};
+use crate::plot::{ensure_fonts, FONT};
 
 /// Flags of `skyclock nmin`.
 #[derive(Debug, clap::Args)]
@@ -361,8 +360,6 @@ fn print_table(r: &NminReport, j: &Json, dir: &Path) {
     println!("wrote {}", dir.display());
 }
 
-/// Family name under which DejaVu Sans is registered (plotters' default sans-serif).
-const FONT: &str = "sans-serif";
 /// Pixel size of every figure.
 const SIZE: (u32, u32) = (1100, 750);
 /// Colours of successive series (Tableau 10).
@@ -378,16 +375,6 @@ const COLOURS: [RGBColor; 8] = [
 ];
 /// Colour of reference lines.
 const REF_GREY: RGBColor = RGBColor(90, 90, 90);
-
-fn ensure_fonts() -> Result<()> {
-    static REGISTERED: OnceLock<bool> = OnceLock::new();
-    let ok = *REGISTERED.get_or_init(|| {
-        register_font(FONT, FontStyle::Normal, dejavu::sans::regular()).is_ok()
-            && register_font(FONT, FontStyle::Bold, dejavu::sans::bold()).is_ok()
-    });
-    ok.then_some(())
-        .ok_or_else(|| anyhow!("the bundled DejaVu Sans font could not be parsed"))
-}
 
 fn colour(i: usize) -> RGBColor {
     COLOURS[i % COLOURS.len()]

@@ -67,7 +67,7 @@ pub struct ShadowMap {
 
 /// Family name under which DejaVu Sans is registered: plotters' default `FontFamily::SansSerif`,
 /// so that axis labels and tick labels find it too.
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 
 /// Pixel size of a sync-trace figure.
 const TRACE_SIZE: (u32, u32) = (1400, 600);
@@ -159,7 +159,7 @@ pub fn shadow_png(path: &Path, map: &ShadowMap) -> Result<()> {
 }
 
 /// Registers DejaVu Sans (regular and bold) once per process.
-fn ensure_fonts() -> Result<()> {
+pub(crate) fn ensure_fonts() -> Result<()> {
     static REGISTERED: OnceLock<bool> = OnceLock::new();
     let ok = *REGISTERED.get_or_init(|| {
         register_font(FONT, FontStyle::Normal, dejavu::sans::regular()).is_ok()

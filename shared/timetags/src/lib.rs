@@ -67,6 +67,11 @@ pub struct Counts {
     pub rollovers: u64,
     /// a1 events with no detector bit set.
     pub empty_records: u64,
+    /// Stream gaps a native recording noted: runs of batches the recorder never received
+    /// (each gap counts once, however many batches it spans).
+    pub gaps: u64,
+    /// Batches lost inside those gaps.
+    pub gap_batches: u64,
 }
 
 impl TimeTags {

@@ -117,6 +117,42 @@ pub enum ReadError {
         /// The channel found.
         channel: u8,
     },
+    /// A native file of a version this reader does not know.
+    #[error("unsupported native format version {version} at byte {offset}: expected {expected}")]
+    UnsupportedVersion {
+        /// Where the version field is.
+        offset: usize,
+        /// The version found.
+        version: u32,
+        /// The versions this reader reads.
+        expected: &'static str,
+    },
+    /// A stored CRC32 that does not match the bytes it protects.
+    #[error("bad CRC32 at byte {offset}: stored {stored:#010x}, computed {computed:#010x} over the bytes it protects")]
+    BadCrc {
+        /// Where the CRC field is.
+        offset: usize,
+        /// The CRC in the file.
+        stored: u32,
+        /// The CRC of the data.
+        computed: u32,
+    },
+    /// A native chunk kind this reader does not know.
+    #[error("unknown native chunk kind {kind} at byte {offset}: expected 1 (timestamps), 2 (link states) or 3 (gap)")]
+    UnknownChunkKind {
+        /// Where the kind byte is.
+        offset: usize,
+        /// The kind found.
+        kind: u8,
+    },
+    /// A native structure whose fields contradict each other or the format.
+    #[error("bad native structure at byte {offset}: expected {expected}")]
+    BadChunk {
+        /// Where the offending field is.
+        offset: usize,
+        /// What the field should hold.
+        expected: &'static str,
+    },
     /// A CSV line that is not `channel,timestamp_ps`.
     #[error("bad CSV line {line} at byte {offset}: expected {expected}")]
     BadLine {
@@ -154,6 +190,28 @@ pub enum WriteError {
         time_ps: u64,
         /// The format's latest time.
         max_ps: u64,
+    },
+    /// Timestamps handed to a writer out of order.
+    #[error("timestamps of channel {channel} are not sorted: index {index} is earlier than the one before")]
+    Unsorted {
+        /// The channel.
+        channel: u8,
+        /// The first out-of-order index.
+        index: usize,
+    },
+    /// A header larger than the format allows.
+    #[error("{format} header of {bytes} bytes is too large")]
+    HeaderTooLarge {
+        /// The format.
+        format: &'static str,
+        /// Its size.
+        bytes: usize,
+    },
+    /// A native chunk whose payload does not fit its 32-bit length field.
+    #[error("native chunk payload of {bytes} bytes exceeds the 4 GiB chunk limit")]
+    ChunkTooLarge {
+        /// The payload size.
+        bytes: usize,
     },
     /// Sync times, which only PTU can hold.
     #[error("{format} has no sync channel, but the input holds {count} sync times")]

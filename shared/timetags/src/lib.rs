@@ -8,7 +8,9 @@
 //! Formats:
 //! - [`a1`]: the S-Fifteen / qcrypto "a1" binary format (and its legacy word order);
 //! - [`ptu`]: PicoQuant unified TTTR files in T2 mode;
-//! - [`csv`]: `channel,timestamp_ps` text lines.
+//! - [`csv`]: `channel,timestamp_ps` text lines;
+//! - [`native`]: skyclock's own recording format, with CRC32 chunks, stream sequence ranges,
+//!   gaps and the run's predicted link states.
 //!
 //! Every reader returns a [`TimeTags`]: detection times in picoseconds, grouped per channel and
 //! sorted, with the header metadata and the counts of non-detection records. Readers never
@@ -35,6 +37,7 @@
 pub mod a1;
 pub mod csv;
 mod error;
+pub mod native;
 pub mod ptu;
 
 use std::collections::BTreeMap;

@@ -3,7 +3,7 @@
 
 mod common;
 
-use skyclock_timetags::{a1, csv, ptu, ReadError, Stream};
+use skyclock_timetags::{a1, csv, native, ptu, ReadError, Stream};
 
 fn load(name: &str) -> Vec<u8> {
     let path = common::corpus_dir().join(name);
@@ -98,6 +98,71 @@ fn csv_corpus() {
     ));
 }
 
+/// The native files' header (3 entries) is 80 bytes; their first chunk starts there.
+const NATIVE_CHUNKS: usize = 80;
+
+#[test]
+fn native_corpus() {
+    let strict = |name| native::read(&load(name));
+    assert_eq!(
+        strict("native_wrong_magic.skyc"),
+        Err(ReadError::BadMagic {
+            offset: 0,
+            expected: "SKYCLOCK"
+        })
+    );
+    assert_eq!(
+        strict("native_header_past_end.skyc"),
+        Err(ReadError::LengthPastEnd {
+            offset: 12,
+            length: 4096,
+            available: 80
+        })
+    );
+    let second = NATIVE_CHUNKS + 72 + 24;
+    assert!(matches!(
+        strict("native_truncated_chunk.skyc"),
+        Err(ReadError::Truncated { offset, .. }) if offset == second
+    ));
+    assert!(matches!(
+        strict("native_bad_crc.skyc"),
+        Err(ReadError::BadCrc { offset, .. }) if offset == NATIVE_CHUNKS + 12
+    ));
+    assert_eq!(
+        strict("native_unknown_chunk.skyc"),
+        Err(ReadError::UnknownChunkKind {
+            offset: second + 4,
+            kind: 9
+        })
+    );
+    assert_eq!(
+        strict("native_time_backwards.skyc"),
+        Err(ReadError::TimeWentBackwards {
+            offset: second + 40,
+            stream: Stream::Channel(0),
+            previous_ps: 300,
+            time_ps: 250
+        })
+    );
+    assert_eq!(
+        strict("native_count_past_end.skyc"),
+        Err(ReadError::LengthPastEnd {
+            offset: NATIVE_CHUNKS + 8,
+            length: 8 << 20,
+            available: 8
+        })
+    );
+    // A recorder killed mid-chunk: the recovering reader keeps the complete chunk.
+    let data = load("native_truncated_chunk.skyc");
+    let rec = native::Recording::open(&data, native::Recovery::LastCompleteChunk).unwrap();
+    assert_eq!(
+        rec.to_time_tags().unwrap().channels[&0],
+        vec![100, 200, 300]
+    );
+    let tail = rec.tail.unwrap();
+    assert_eq!((tail.offset, tail.bytes), (second, 30));
+}
+
 #[test]
 fn every_reader_survives_every_corpus_file() {
     let mut files = 0;
@@ -106,7 +171,7 @@ fn every_reader_survives_every_corpus_file() {
         common::read_with_every_reader(&data);
         files += 1;
     }
-    assert!(files >= 12, "corpus has {files} files");
+    assert!(files >= 19, "corpus has {files} files");
 }
 
 #[test]

@@ -6,7 +6,7 @@ mod common;
 
 use std::num::NonZeroU32;
 
-use skyclock_timetags::{a1, csv, ptu, TimeTags};
+use skyclock_timetags::{a1, csv, native, ptu, ReadError, TimeTags};
 
 /// SplitMix64: small, seeded, and good enough to pick mutations.
 struct Rng(u64);
@@ -36,11 +36,65 @@ fn seeds() -> Vec<Vec<u8>> {
         csv::write(&tags).unwrap(),
         ptu::write(&with_sync, NonZeroU32::MIN).unwrap(),
         ptu::write(&with_sync, NonZeroU32::new(250).unwrap()).unwrap(),
+        native::write(&tags).unwrap(),
+        native_recording(),
     ];
     for entry in std::fs::read_dir(common::corpus_dir()).unwrap() {
         seeds.push(std::fs::read(entry.unwrap().path()).unwrap());
     }
     seeds
+}
+
+/// A native file with every chunk kind, as the recorder writes it.
+fn native_recording() -> Vec<u8> {
+    let header = native::Header {
+        run: "seed".into(),
+        party: "b".into(),
+        ..native::Header::default()
+    };
+    let mut out = Vec::new();
+    native::encode_header(&header, &mut out).unwrap();
+    let state = native::LinkStateRecord {
+        sim_time_ps: 5,
+        range_m: 1e6,
+        range_rate_mps: 100.0,
+        nonreciprocity_ps: 1.0,
+        transmission_ab: 0.1,
+        transmission_ba: 0.1,
+        kappa_a_local: 0.5,
+        kappa_a_remote: 0.5,
+        kappa_b_local: 0.5,
+        kappa_b_remote: 0.5,
+        t_bin_ps: 30.0,
+        visible: true,
+    };
+    native::encode_link_states(&[state; 3], &mut out).unwrap();
+    for seq in 0..4u64 {
+        let times: Vec<u64> = (0..8).map(|i| seq * 1000 + i * 100).collect();
+        let span = native::StreamSpan {
+            epoch: 3,
+            seq_first: seq,
+            seq_last: seq,
+        };
+        let chunk = native::TimestampChunk {
+            channel: (seq % 2) as u8,
+            span,
+            end_ps: seq * 1000 + 1000,
+            times_ps: &times,
+        };
+        native::encode_timestamps(&chunk, &mut out).unwrap();
+    }
+    native::encode_gap(
+        1,
+        native::StreamSpan {
+            epoch: 3,
+            seq_first: 4,
+            seq_last: 5,
+        },
+        &mut out,
+    )
+    .unwrap();
+    out
 }
 
 /// Values that tend to break length and counter arithmetic.
@@ -90,21 +144,29 @@ fn mutate(rng: &mut Rng, data: &mut Vec<u8>) {
 fn mutated_files_never_panic_any_reader() {
     let seeds = seeds();
     let mut rng = Rng(0x5EED_0005);
-    let mut accepted = [0usize; 4];
-    for _ in 0..20_000 {
+    let mut accepted = [0usize; 6];
+    let mut native_crc_rejections = 0;
+    for _ in 0..40_000 {
         let mut data = seeds[rng.below(seeds.len())].clone();
         mutate(&mut rng, &mut data);
-        for (n, result) in accepted
-            .iter_mut()
-            .zip(common::read_with_every_reader(&data))
-        {
+        let results = common::read_with_every_reader(&data);
+        native_crc_rejections += usize::from(matches!(results[4], Err(ReadError::BadCrc { .. })));
+        for (n, result) in accepted.iter_mut().zip(results) {
             *n += usize::from(result.is_ok());
         }
     }
-    // Mutations must reach past the magic and the header into the record decoders.
+    // Mutations must reach past the magic and the header into the record decoders. The
+    // strict native reader checks a CRC over every byte, so it accepts only mutations that
+    // happen to leave a whole file (a cut at a chunk boundary); that its CRC checks reject
+    // many shows the mutations got past its header. The recovering one also accepts every cut
+    // after the header.
     assert!(
-        accepted.iter().all(|&n| n > 100),
+        accepted[..4].iter().all(|&n| n > 100) && accepted[5] > 100,
         "accepted per reader: {accepted:?}"
+    );
+    assert!(
+        native_crc_rejections > 100,
+        "native CRC rejections: {native_crc_rejections}"
     );
 }
 
@@ -114,9 +176,11 @@ fn random_bytes_never_panic_any_reader() {
     for _ in 0..5_000 {
         let len = rng.below(400);
         let mut data: Vec<u8> = (0..len).map(|_| rng.next() as u8).collect();
-        if rng.below(2) == 0 {
+        match rng.below(3) {
             // Past the magic, so that the PTU tag parser sees random tags.
-            data.splice(0..0, ptu::MAGIC.iter().copied());
+            0 => drop(data.splice(0..0, ptu::MAGIC.iter().copied())),
+            1 => drop(data.splice(0..0, native::MAGIC.iter().copied())),
+            _ => {}
         }
         common::read_with_every_reader(&data);
     }

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use skyclock_timetags::{a1, csv, ptu, ReadError, TimeTags};
+use skyclock_timetags::{a1, csv, native, ptu, ReadError, TimeTags};
 
 /// The workspace's malformed-file corpus.
 pub fn corpus_dir() -> PathBuf {
@@ -16,6 +16,9 @@ pub fn read_with_every_reader(data: &[u8]) -> Vec<Result<TimeTags, ReadError>> {
         a1::read(data, a1::Variant::Legacy),
         csv::read(data),
         ptu::read(data),
+        native::read(data),
+        native::Recording::open(data, native::Recovery::LastCompleteChunk)
+            .and_then(|r| r.to_time_tags()),
     ];
     for tags in results.iter().flatten() {
         for times in tags.channels.values() {

@@ -215,6 +215,30 @@ impl Run {
         left
     }
 
+    /// Polls `cond` every 50 ms until it holds. Fails if one of the processes in `needed` has
+    /// stopped meanwhile (also when the watchdog killed it), so that the wait is bounded.
+    pub fn wait_until(
+        &mut self,
+        needed: &[(usize, &str)],
+        what: &str,
+        mut cond: impl FnMut() -> bool,
+    ) {
+        loop {
+            if cond() {
+                return;
+            }
+            for &(i, label) in needed {
+                assert!(
+                    self.running(i),
+                    "{label} stopped while waiting for {what} (run {}, logs in {})",
+                    self.id,
+                    self.dir.display()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
     /// Kills and reaps every process still running, then removes the run's iceoryx2
     /// resources.
     pub fn cleanup(&mut self) {
@@ -309,6 +333,14 @@ impl LinkArgs {
             out.join("report.json").display().to_string(),
             "--exit-when-idle".into(),
         ]
+    }
+}
+
+/// Replaces the value of `flag` in `args`, or appends the pair.
+pub fn set_arg(args: &mut Vec<String>, flag: &str, value: &str) {
+    match args.iter().position(|a| a == flag) {
+        Some(i) => args[i + 1] = value.to_owned(),
+        None => args.extend([flag.to_owned(), value.to_owned()]),
     }
 }
 

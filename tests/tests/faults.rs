@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use skyclock_tests::{read_csv, read_json, LinkArgs, Run};
+use skyclock_tests::{read_csv, read_json, set_arg, LinkArgs, Run};
 use skyclock_wire::ports::{create_node, message_subscriber, open_message_service, Ipc};
 use skyclock_wire::qos::PubSubQos;
 use skyclock_wire::{names, LinkId, RunId, SyncEstimateMsg, SyncStatus};
@@ -29,14 +29,6 @@ const STREAMS: [(&str, &str); 4] = [
     ("b", "local"),
     ("b", "remote"),
 ];
-
-/// Replaces the value of `flag` in `args`, or appends the pair.
-fn set_arg(args: &mut Vec<String>, flag: &str, value: &str) {
-    match args.iter().position(|a| a == flag) {
-        Some(i) => args[i + 1] = value.to_owned(),
-        None => args.extend([flag.to_owned(), value.to_owned()]),
-    }
-}
 
 /// The arguments of `party`'s source at real speed, logging to `log`, with a backpressure
 /// deadline of `deadline_ms`.
@@ -59,25 +51,6 @@ fn geometry_args(run: &Run, l: &LinkArgs) -> Vec<String> {
     let mut a = l.geometry(run);
     set_arg(&mut a, "--speed", "real");
     a
-}
-
-/// Polls `cond` every 50 ms until it holds. Fails if one of the processes in `needed` has
-/// stopped meanwhile (also when the watchdog killed it), so that the wait is bounded.
-fn wait_until(run: &mut Run, needed: &[(usize, &str)], what: &str, mut cond: impl FnMut() -> bool) {
-    loop {
-        if cond() {
-            return;
-        }
-        for &(i, label) in needed {
-            assert!(
-                run.running(i),
-                "{label} stopped while waiting for {what} (run {}, logs in {})",
-                run.id,
-                run.dir.display()
-            );
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
 }
 
 /// A live view of a link's estimates, from the test process: the correlator's estimate CSV is
@@ -288,7 +261,7 @@ fn kill_9_of_a_source_then_a_restart_recovers_and_every_lost_batch_is_counted() 
     );
     let needed = [(c, "correlator"), (a1, "source a"), (b, "source b")];
     // Mid-run: once the link has locked.
-    wait_until(&mut run, &needed, "a first lock", || est.locked() >= 1);
+    run.wait_until(&needed, "a first lock", || est.locked() >= 1);
     // Unread, the estimates would fill its buffer and hold up the correlator.
     drop(est);
     run.signal(a1, libc::SIGKILL);
@@ -395,27 +368,22 @@ fn sigstop_of_the_correlator_past_the_deadline_does_not_stall_the_sources_and_th
     );
     let needed = [(c, "correlator"), (a, "source a"), (b, "source b")];
     // Mid-run: once the link has locked.
-    wait_until(&mut run, &needed, "a first lock", || est.locked() >= 1);
+    run.wait_until(&needed, "a first lock", || est.locked() >= 1);
     drop(est);
     run.signal(c, libc::SIGSTOP);
     let at_stop = logs.each_ref().map(|p| published(p).len());
     // Stopped past the deadline: both sources have discarded for the stopped correlator,
     // and still publish after that.
     let sources = [(a, "source a"), (b, "source b")];
-    wait_until(
-        &mut run,
-        &sources,
-        "both sources to discard and go on",
-        || {
-            (0..2).all(|i| {
-                let rows = published(&logs[i]);
-                let first = rows.iter().position(|r| r.discards > 0);
-                // Four more batches after the first discard: each one waited out the
-                // deadline and went on.
-                first.is_some_and(|f| rows.len() >= f + 4)
-            })
-        },
-    );
+    run.wait_until(&sources, "both sources to discard and go on", || {
+        (0..2).all(|i| {
+            let rows = published(&logs[i]);
+            let first = rows.iter().position(|r| r.discards > 0);
+            // Four more batches after the first discard: each one waited out the
+            // deadline and went on.
+            first.is_some_and(|f| rows.len() >= f + 4)
+        })
+    });
     for (i, log) in logs.iter().enumerate() {
         assert!(
             published(log).len() > at_stop[i],
@@ -497,7 +465,7 @@ fn kill_9_of_the_correlator_does_not_block_the_sources_and_a_new_one_resumes_the
         &source_args(&run, &l, "b", &logs[1], 200),
     );
     let needed = [(c1, "correlator 1"), (a, "source a"), (b, "source b")];
-    wait_until(&mut run, &needed, "a first lock", || est.locked() >= 1);
+    run.wait_until(&needed, "a first lock", || est.locked() >= 1);
     drop(est);
     run.signal(c1, libc::SIGKILL);
     run.wait(c1);
@@ -505,12 +473,9 @@ fn kill_9_of_the_correlator_does_not_block_the_sources_and_a_new_one_resumes_the
     // the dead subscriber's buffer held (4 batches per stream).
     let at_kill = logs.each_ref().map(|p| published(p).len());
     let sources = [(a, "source a"), (b, "source b")];
-    wait_until(
-        &mut run,
-        &sources,
-        "the sources to go on after the kill",
-        || (0..2).all(|i| published(&logs[i]).len() >= at_kill[i] + 20),
-    );
+    run.wait_until(&sources, "the sources to go on after the kill", || {
+        (0..2).all(|i| published(&logs[i]).len() >= at_kill[i] + 20)
+    });
     let c2 = run.spawn(
         "correlator-2",
         "skyclock-correlator",

@@ -11,18 +11,17 @@ use std::io::{BufWriter, Write};
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use skyclock_photons::{truth_at, Batch, Emulator, LinkConfig, Side};
 use skyclock_sky::{Link, SatId, Station};
-use skyclock_wire::clock::monotonic_ns;
 use skyclock_wire::ports::{
     batch_publisher, create_node, message_publisher, open_batch_service, open_message_service,
-    open_wakeup_service, BatchPublisher, BatchService, DiscardCounter, Ipc,
+    open_wakeup_service, publish_batch, wait_for_subscribers, BatchPublisher, BatchService,
+    DiscardCounter, Ipc,
 };
 use skyclock_wire::qos::{EventQos, PubSubQos};
 use skyclock_wire::{names, BatchHeader, Channel, LinkId, Party, RunId, TruthMsg};
@@ -246,7 +245,9 @@ fn run(args: Args) -> Result<()> {
         "source ready: {}", link.name()
     );
 
-    if !wait_for_subscribers(&node, &streams, args.expect_subscribers)? {
+    let n = args.expect_subscribers;
+    let waiting = |have| info!("waiting for {n} subscriber(s) per channel (have {have})");
+    if !wait_for_subscribers(&node, streams.iter().map(|s| &s.service), n, waiting) {
         info!("stopped before the first batch");
         return Ok(());
     }
@@ -313,7 +314,8 @@ fn run(args: Args) -> Result<()> {
                     channel: s.channel.code(),
                     reserved_0: [0; 6],
                 };
-                let publish_time_ns = publish(&s.publisher, &s.notifier, header, chunk)?;
+                let publish_time_ns =
+                    publish_batch(&s.publisher, &s.notifier, header, chunk)?.publish_time_ns;
                 let lost = discards.get() - before;
                 if lost > 0 {
                     warn!(
@@ -381,49 +383,4 @@ fn run(args: Args) -> Result<()> {
         discards.get()
     );
     Ok(())
-}
-
-/// Waits until each batch service has `n` subscribers. Returns false on a termination signal.
-fn wait_for_subscribers(node: &Node<Ipc>, streams: &[Stream], n: usize) -> Result<bool> {
-    let mut said = false;
-    loop {
-        let have = streams
-            .iter()
-            .map(|s| s.service.dynamic_config().number_of_subscribers())
-            .min()
-            .unwrap_or(0);
-        if have >= n {
-            return Ok(true);
-        }
-        if !said {
-            info!("waiting for {n} subscriber(s) per channel (have {have})");
-            said = true;
-        }
-        if node.wait(Duration::from_millis(10)).is_err() {
-            return Ok(false);
-        }
-    }
-}
-
-/// Loans a slice in shared memory, writes the tags into it in place, stamps the header,
-/// sends and notifies. Returns the publish time, ns on `CLOCK_MONOTONIC`.
-fn publish(
-    publisher: &Publisher<Ipc, [u64], BatchHeader>,
-    notifier: &Notifier<Ipc>,
-    mut header: BatchHeader,
-    tags: &[u64],
-) -> Result<u64> {
-    let sample = publisher
-        .loan_slice_uninit(tags.len())
-        .map_err(|e| anyhow::anyhow!("loan a slice of {} tags: {e:?}", tags.len()))?;
-    let mut sample = sample.write_from_fn(|i| tags[i]);
-    header.publish_time_ns = monotonic_ns();
-    *sample.user_header_mut() = header;
-    sample
-        .send()
-        .map_err(|e| anyhow::anyhow!("send batch: {e:?}"))?;
-    if let Err(e) = notifier.notify() {
-        bail!("notify: {e:?}");
-    }
-    Ok(header.publish_time_ns)
 }

@@ -1,7 +1,49 @@
-//! Conversions between the correlation core's types and the wire's.
+//! Conversions between the correlation core's types, the file formats' and the wire's.
 
 use skyclock_correlate::{Channel as CoreChannel, Estimate, Reason, Status};
-use skyclock_wire::{Channel, LinkId, Party, SyncEstimateMsg, SyncReason, SyncStatus};
+use skyclock_timetags::native::LinkStateRecord;
+use skyclock_wire::{
+    Channel, LinkId, LinkStateMsg, Party, SyncEstimateMsg, SyncReason, SyncStatus,
+};
+
+/// A live link state as a native file's record (the recorder's direction). Every field is
+/// kept bit for bit; the link id is the file's (its header names the link).
+pub fn link_state_record(m: &LinkStateMsg) -> LinkStateRecord {
+    LinkStateRecord {
+        sim_time_ps: m.sim_time_ps,
+        range_m: m.range_m,
+        range_rate_mps: m.range_rate_mps,
+        nonreciprocity_ps: m.nonreciprocity_ps,
+        transmission_ab: m.transmission_ab,
+        transmission_ba: m.transmission_ba,
+        kappa_a_local: m.kappa_a_local,
+        kappa_a_remote: m.kappa_a_remote,
+        kappa_b_local: m.kappa_b_local,
+        kappa_b_remote: m.kappa_b_remote,
+        t_bin_ps: m.t_bin_ps,
+        visible: m.is_visible(),
+    }
+}
+
+/// A native file's link-state record as the live message of `link` (the replay's direction).
+pub fn link_state_msg(link: LinkId, r: &LinkStateRecord) -> LinkStateMsg {
+    LinkStateMsg {
+        link_id: link,
+        sim_time_ps: r.sim_time_ps,
+        range_m: r.range_m,
+        range_rate_mps: r.range_rate_mps,
+        nonreciprocity_ps: r.nonreciprocity_ps,
+        transmission_ab: r.transmission_ab,
+        transmission_ba: r.transmission_ba,
+        kappa_a_local: r.kappa_a_local,
+        kappa_a_remote: r.kappa_a_remote,
+        kappa_b_local: r.kappa_b_local,
+        kappa_b_remote: r.kappa_b_remote,
+        t_bin_ps: r.t_bin_ps,
+        visible: u8::from(r.visible),
+        reserved_0: [0; 7],
+    }
+}
 
 /// The correlation core's channel of a party's channel.
 pub fn core_channel(party: Party, channel: Channel) -> CoreChannel {
@@ -79,6 +121,30 @@ pub fn estimate_msg(link: LinkId, e: &Estimate) -> SyncEstimateMsg {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_link_state_survives_a_native_record_bit_for_bit() {
+        let link = LinkId::new("l7").unwrap();
+        let m = LinkStateMsg {
+            link_id: link,
+            sim_time_ps: 16_075_000_000_000_000,
+            range_m: 612_345.678_9,
+            range_rate_mps: -1234.567_890_123,
+            nonreciprocity_ps: -3.25e-3,
+            transmission_ab: 1.1e-4,
+            transmission_ba: 1.3e-4,
+            kappa_a_local: 0.61,
+            kappa_a_remote: 0.52,
+            kappa_b_local: 0.43,
+            kappa_b_remote: 0.34,
+            t_bin_ps: f64::INFINITY,
+            visible: 1,
+            reserved_0: [0; 7],
+        };
+        let back = link_state_msg(link, &link_state_record(&m));
+        assert_eq!(format!("{back:?}"), format!("{m:?}"));
+        assert_eq!(back.range_rate_mps.to_bits(), m.range_rate_mps.to_bits());
+    }
 
     #[test]
     fn stream_indices_follow_the_core_channel_order() {

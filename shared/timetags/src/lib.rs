@@ -37,12 +37,14 @@
 pub mod a1;
 pub mod csv;
 mod error;
+mod format;
 pub mod native;
 pub mod ptu;
 
 use std::collections::BTreeMap;
 
 pub use error::{ReadError, Stream, WriteError};
+pub use format::{Format, UnknownFormat, FORMAT_HELP};
 
 /// Detection times read from a file, grouped per channel.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]

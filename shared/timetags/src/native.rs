@@ -304,8 +304,13 @@ pub fn encode_header(header: &Header, out: &mut Vec<u8>) -> Result<(), WriteErro
     Ok(())
 }
 
-/// Appends a timestamp chunk to `out`. The times must be sorted, and `end_ps` beyond the last.
-pub fn encode_timestamps(chunk: &TimestampChunk<'_>, out: &mut Vec<u8>) -> Result<(), WriteError> {
+/// The 72-byte header of a timestamp chunk, CRC included, so that a writer can write it and
+/// then the timestamps straight from where they lie (a shared-memory slot, as little-endian
+/// bytes, see [`payload_bytes`]) without assembling the chunk first. The times must be sorted,
+/// and `end_ps` beyond the last.
+pub fn timestamp_chunk_header(
+    chunk: &TimestampChunk<'_>,
+) -> Result<[u8; CHUNK_HEADER_BYTES], WriteError> {
     if let Some(w) = chunk.times_ps.windows(2).position(|w| w[1] < w[0]) {
         return Err(WriteError::Unsorted {
             channel: chunk.channel,
@@ -324,21 +329,36 @@ pub fn encode_timestamps(chunk: &TimestampChunk<'_>, out: &mut Vec<u8>) -> Resul
             max_ps: chunk.end_ps.saturating_sub(1),
         });
     }
-    let payload_len = chunk.times_ps.len() * 8;
-    let head = chunk_header(
+    let mut head = chunk_header(
         ChunkKind::Timestamps,
         chunk.channel,
-        payload_len,
+        chunk.times_ps.len() * 8,
         chunk.span,
         [first, last, chunk.end_ps, chunk.times_ps.len() as u64],
     )?;
-    let at = out.len();
-    out.reserve(CHUNK_HEADER_BYTES + payload_len);
-    out.extend_from_slice(&head);
-    for t in chunk.times_ps {
-        out.extend_from_slice(&t.to_le_bytes());
+    let mut h = crc32fast::Hasher::new();
+    h.update(&head);
+    h.update(&payload_bytes(chunk.times_ps));
+    let crc = h.finalize();
+    head[12..16].copy_from_slice(&crc.to_le_bytes());
+    Ok(head)
+}
+
+/// Timestamps as the little-endian bytes of a chunk payload: borrowed on a little-endian host.
+pub fn payload_bytes(times_ps: &[u64]) -> Cow<'_, [u8]> {
+    if cfg!(target_endian = "little") {
+        Cow::Borrowed(bytemuck::cast_slice(times_ps))
+    } else {
+        Cow::Owned(times_ps.iter().flat_map(|t| t.to_le_bytes()).collect())
     }
-    seal(out, at);
+}
+
+/// Appends a timestamp chunk to `out`. The times must be sorted, and `end_ps` beyond the last.
+pub fn encode_timestamps(chunk: &TimestampChunk<'_>, out: &mut Vec<u8>) -> Result<(), WriteError> {
+    let head = timestamp_chunk_header(chunk)?;
+    out.reserve(CHUNK_HEADER_BYTES + chunk.times_ps.len() * 8);
+    out.extend_from_slice(&head);
+    out.extend_from_slice(&payload_bytes(chunk.times_ps));
     Ok(())
 }
 

@@ -191,6 +191,61 @@ pub fn message_subscriber<T: Debug + ZeroCopySend>(
         .map_err(|e| PortError::iceoryx("create message subscriber", service.name().as_str(), e))
 }
 
+/// Loans a slice of `tags.len()` timestamps in shared memory, writes the tags into it (the one
+/// copy, from the producer's buffer or a mapped file into the slot), stamps `header`'s
+/// `publish_time_ns` on `CLOCK_MONOTONIC`, sends, and notifies the wake-up service. Returns the
+/// header as sent. Used by every batch producer (sources, replay), so that they publish alike.
+pub fn publish_batch(
+    publisher: &BatchPublisher,
+    notifier: &iceoryx2::port::notifier::Notifier<Ipc>,
+    mut header: BatchHeader,
+    tags: &[u64],
+) -> Result<BatchHeader, PortError> {
+    let name = "batch";
+    let sample = publisher
+        .loan_slice_uninit(tags.len())
+        .map_err(|e| PortError::iceoryx("loan a batch slice", name, e))?;
+    let mut sample = sample.write_from_fn(|i| tags[i]);
+    header.publish_time_ns = crate::clock::monotonic_ns();
+    *sample.user_header_mut() = header;
+    sample
+        .send()
+        .map_err(|e| PortError::iceoryx("send a batch", name, e))?;
+    notifier
+        .notify()
+        .map_err(|e| PortError::iceoryx("notify a batch", name, e))?;
+    Ok(header)
+}
+
+/// Waits until each of `services` has at least `n` subscribers, polling every 10 ms. Returns
+/// `false` when the node reports a termination request (SIGINT/SIGTERM) first. `on_wait` is
+/// called once with the smallest count seen, if waiting is needed (for a log line).
+pub fn wait_for_subscribers<'a>(
+    node: &Node<Ipc>,
+    services: impl Iterator<Item = &'a BatchService> + Clone,
+    n: usize,
+    mut on_wait: impl FnMut(usize),
+) -> bool {
+    let mut said = false;
+    loop {
+        let have = services
+            .clone()
+            .map(|s| s.dynamic_config().number_of_subscribers())
+            .min()
+            .unwrap_or(n);
+        if have >= n {
+            return true;
+        }
+        if !said {
+            on_wait(have);
+            said = true;
+        }
+        if node.wait(Duration::from_millis(10)).is_err() {
+            return false;
+        }
+    }
+}
+
 /// Removes the stale resources (in /dev/shm and the iceoryx2 root directory) of every dead
 /// node of this user, for example after a `kill -9`. Returns how many dead nodes were cleaned.
 pub fn remove_dead_nodes() -> Result<usize, PortError> {

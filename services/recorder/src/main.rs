@@ -1,0 +1,574 @@
+//! `skyclock-recorder`: subscribes to the timestamp batches of a run's links and to the
+//! predicted link states, and writes them as native `.skyc` files (docs/native-format.md): one
+//! file per party of each link, `<out-dir>/<link>.<party>.skyc`, channel 0 the local detector and
+//! channel 1 the remote one, each batch one timestamp chunk with its epoch and sequence number,
+//! every sequence gap a gap chunk, and every link state in both files of its link.
+//!
+//! It joins before the sources start: the sources wait for their subscribers
+//! (`--expect-subscribers`), so nothing is lost to a late join.
+//!
+//! # Durability (the fsync policy)
+//!
+//! Each chunk is handed to the kernel as soon as its batch arrives (two `write` calls, never
+//! buffered in this process), so a recorder killed by any signal, SIGKILL included, leaves a
+//! file that reads up to its last complete chunk (`Recovery::LastCompleteChunk`; a chunk
+//! half-written at the kill is dropped and reported). What `--fsync` decides is what survives a
+//! crash of the machine itself:
+//! - `chunk`: `fdatasync` after every chunk; nothing acknowledged is lost, at a cost per batch;
+//! - `periodic` (the default): `fdatasync` every `--fsync-interval-ms` (1000) and at exit; a
+//!   machine crash loses at most that much;
+//! - `never`: only at exit.
+//!
+//! The JSON report counts the fsyncs per file, so that the policy can be checked.
+//!
+//! # Time going backwards
+//!
+//! A producer restarted under a new epoch may start again earlier in time. A native file's
+//! channels only go forward, so the recorder then closes that party's file and continues in a
+//! new segment, `<link>.<party>.<n>.skyc` (n from 1), and says so.
+
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::{Parser, ValueEnum};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use serde_json::{json, Value};
+use skyclock_pipeline::convert::{link_state_record, STREAMS};
+use skyclock_pipeline::sequence::{Arrival, Gap, StreamSeq};
+use skyclock_timetags::native::{self, StreamSpan, TimestampChunk};
+use skyclock_wire::ports::{
+    batch_subscriber, create_node, message_subscriber, open_batch_service, open_message_service,
+    open_wakeup_service, BatchService, BatchSubscriber, Ipc,
+};
+use skyclock_wire::qos::{EventQos, PubSubQos};
+use skyclock_wire::{names, BatchHeader, Channel, LinkId, LinkStateMsg, Party, RunId};
+use tracing::{info, warn};
+
+/// When the recorder asks the kernel to put its files on disk.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Fsync {
+    /// After every chunk.
+    Chunk,
+    /// Every --fsync-interval-ms, and at exit.
+    Periodic,
+    /// Only at exit.
+    Never,
+}
+
+impl Fsync {
+    fn name(self) -> &'static str {
+        match self {
+            Fsync::Chunk => "chunk",
+            Fsync::Periodic => "periodic",
+            Fsync::Never => "never",
+        }
+    }
+}
+
+/// Records a run's timestamp batches and link states as native .skyc files.
+///
+/// One file per party of each link: `<out-dir>/<link>.<party>.skyc`. Every batch is written the
+/// moment it arrives, so a recorder killed even by SIGKILL leaves files readable up to their
+/// last complete chunk. Sequence gaps are written into the file as gap chunks, and counted.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about)]
+struct Args {
+    /// Run id: the namespace of every service name.
+    #[arg(long)]
+    run_id: String,
+    /// Link ids to record, comma-separated or repeated.
+    #[arg(long = "links", value_delimiter = ',', default_value = "ny-0-3")]
+    links: Vec<String>,
+    /// Directory of the recordings (created if missing).
+    #[arg(long, default_value = ".")]
+    out_dir: PathBuf,
+    /// When to fdatasync the files: after every chunk, periodically, or only at exit. A kill
+    /// of the recorder loses nothing written either way; this is about a crash of the machine.
+    #[arg(long, value_enum, default_value_t = Fsync::Periodic)]
+    fsync: Fsync,
+    /// The period of `--fsync periodic`, ms.
+    #[arg(long, default_value_t = 1000)]
+    fsync_interval_ms: u64,
+    /// JSON report written at exit: files, chunks, bytes, fsyncs, per-stream batches, gaps.
+    /// Default: none.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Exit once every batch stream has had data and has no publisher left (the sources are
+    /// done) and everything received is written.
+    #[arg(long)]
+    exit_when_idle: bool,
+}
+
+/// One party's open recording.
+struct PartyFile {
+    link: LinkId,
+    party: Party,
+    run: RunId,
+    out_dir: PathBuf,
+    path: PathBuf,
+    file: File,
+    segment: u32,
+    /// The last timestamp written per channel (local, remote), for the segment rule.
+    last_ps: [Option<u64>; 2],
+    bytes: u64,
+    chunks: u64,
+    fsyncs: u64,
+    /// Every segment written, with its bytes.
+    segments: Vec<(PathBuf, u64)>,
+}
+
+impl PartyFile {
+    fn create(
+        run: RunId,
+        link: LinkId,
+        party: Party,
+        out_dir: &Path,
+        policy: Fsync,
+    ) -> Result<Self> {
+        let path = out_dir.join(format!("{link}.{party}.skyc"));
+        let file = File::create(&path).with_context(|| format!("create {}", path.display()))?;
+        let mut f = PartyFile {
+            link,
+            party,
+            run,
+            out_dir: out_dir.to_owned(),
+            path,
+            file,
+            segment: 0,
+            last_ps: [None; 2],
+            bytes: 0,
+            chunks: 0,
+            fsyncs: 0,
+            segments: Vec::new(),
+        };
+        f.write_header(policy)?;
+        Ok(f)
+    }
+
+    /// Closes the current file and starts the next segment.
+    fn next_segment(&mut self, policy: Fsync) -> Result<()> {
+        self.sync()?;
+        self.segment += 1;
+        self.path = self.out_dir.join(format!(
+            "{}.{}.{}.skyc",
+            self.link, self.party, self.segment
+        ));
+        self.file =
+            File::create(&self.path).with_context(|| format!("create {}", self.path.display()))?;
+        self.write_header(policy)
+    }
+
+    fn write_header(&mut self, policy: Fsync) -> Result<()> {
+        let header = native::Header {
+            run: self.run.to_string(),
+            link: self.link.to_string(),
+            party: self.party.name().to_owned(),
+            channels: [
+                (Channel::Local.code(), Channel::Local.name().to_owned()),
+                (Channel::Remote.code(), Channel::Remote.name().to_owned()),
+            ]
+            .into(),
+            resolution_ps: 0,
+            clock: String::new(),
+            extra: [
+                (
+                    "recorder".to_owned(),
+                    format!("skyclock-recorder {}", env!("CARGO_PKG_VERSION")),
+                ),
+                ("fsync".to_owned(), policy.name().to_owned()),
+                ("segment".to_owned(), self.segment.to_string()),
+                (
+                    "note".to_owned(),
+                    "one timestamp chunk per received batch; end_ps is the last tag + 1 ps \
+                     (batches do not carry their end edge)"
+                        .to_owned(),
+                ),
+            ]
+            .into(),
+        };
+        let mut bytes = Vec::new();
+        native::encode_header(&header, &mut bytes)?;
+        self.file
+            .write_all(&bytes)
+            .with_context(|| format!("write {}", self.path.display()))?;
+        self.bytes = bytes.len() as u64;
+        self.last_ps = [None; 2];
+        self.segments.push((self.path.clone(), self.bytes));
+        Ok(())
+    }
+
+    fn write(&mut self, parts: &[&[u8]], policy: Fsync) -> Result<()> {
+        for p in parts {
+            self.file
+                .write_all(p)
+                .with_context(|| format!("write {}", self.path.display()))?;
+            self.bytes += p.len() as u64;
+        }
+        self.chunks += 1;
+        if let Some(s) = self.segments.last_mut() {
+            s.1 = self.bytes;
+        }
+        if policy == Fsync::Chunk {
+            self.sync()?;
+        }
+        Ok(())
+    }
+
+    fn sync(&mut self) -> Result<()> {
+        self.file
+            .sync_data()
+            .with_context(|| format!("fdatasync {}", self.path.display()))?;
+        self.fsyncs += 1;
+        Ok(())
+    }
+
+    fn write_gap(&mut self, channel: Channel, g: &Gap, policy: Fsync) -> Result<()> {
+        let span = StreamSpan {
+            epoch: g.epoch,
+            seq_first: g.first,
+            seq_last: g.last,
+        };
+        let mut bytes = Vec::new();
+        native::encode_gap(channel.code(), span, &mut bytes)?;
+        self.write(&[&bytes], policy)
+    }
+
+    fn write_batch(&mut self, h: &BatchHeader, tags: &[u64], policy: Fsync) -> Result<()> {
+        let ch = usize::from(h.channel);
+        if let (Some(&first), Some(last)) = (tags.first(), self.last_ps[ch]) {
+            if first < last {
+                // A restarted producer went back in time: a new segment keeps each file forward.
+                warn!(
+                    link = %self.link, party = %self.party, epoch = h.epoch,
+                    "timestamps went back from {last} ps to {first} ps (a restarted producer); \
+                     continuing in segment {}", self.segment + 1
+                );
+                self.next_segment(policy)?;
+            }
+        }
+        let chunk = TimestampChunk {
+            channel: h.channel,
+            span: StreamSpan {
+                epoch: h.epoch,
+                seq_first: h.sequence,
+                seq_last: h.sequence,
+            },
+            end_ps: tags.last().map_or(0, |&l| l.saturating_add(1)),
+            times_ps: tags,
+        };
+        let head = native::timestamp_chunk_header(&chunk)
+            .with_context(|| format!("batch {} of {}/{}", h.sequence, self.party, h.channel))?;
+        self.write(&[&head, &native::payload_bytes(tags)], policy)?;
+        if let Some(&l) = tags.last() {
+            self.last_ps[ch] = Some(l);
+        }
+        Ok(())
+    }
+
+    fn write_state(&mut self, m: &LinkStateMsg, policy: Fsync) -> Result<()> {
+        let mut bytes = Vec::new();
+        native::encode_link_states(&[link_state_record(m)], &mut bytes)?;
+        self.write(&[&bytes], policy)
+    }
+}
+
+/// One of a link's four batch streams.
+struct StreamPort {
+    link: usize,
+    party: Party,
+    channel: Channel,
+    service: BatchService,
+    subscriber: BatchSubscriber,
+    seq: StreamSeq,
+    tags: u64,
+}
+
+/// Everything the recorder holds.
+struct Recorder {
+    policy: Fsync,
+    streams: Vec<StreamPort>,
+    /// Per link: the files of A and B.
+    files: Vec<[PartyFile; 2]>,
+    link_ids: Vec<LinkId>,
+    states: u64,
+    foreign_states: u64,
+    foreign_batches: u64,
+}
+
+fn main() {
+    init_tracing();
+    if let Err(e) = run(Args::parse()) {
+        tracing::error!("{e:#}");
+        std::process::exit(1);
+    }
+}
+
+/// Logs to stderr; `RUST_LOG` overrides the level (default `info`).
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+}
+
+fn iox<E: core::fmt::Debug>(what: &'static str) -> impl Fn(E) -> anyhow::Error {
+    move |e| anyhow::anyhow!("{what}: {e:?}")
+}
+
+fn run(args: Args) -> Result<()> {
+    let run_id = RunId::new(&args.run_id).context("--run-id")?;
+    let link_ids = args
+        .links
+        .iter()
+        .map(|l| LinkId::new(l).context("--links"))
+        .collect::<Result<Vec<_>>>()?;
+    std::fs::create_dir_all(&args.out_dir)
+        .with_context(|| format!("create {}", args.out_dir.display()))?;
+    let node = create_node(
+        &format!("skyclock-recorder-{run_id}"),
+        SignalHandlingMode::HandleTerminationRequests,
+    )?;
+    let mut listeners: Vec<Listener<Ipc>> = Vec::new();
+    let mut streams = Vec::new();
+    let mut files = Vec::new();
+    for (k, &id) in link_ids.iter().enumerate() {
+        for &(party, channel) in &STREAMS {
+            let name = names::batch(&run_id, &id, party, channel)?;
+            let service = open_batch_service(&node, &name, &PubSubQos::BATCH)?;
+            let subscriber = batch_subscriber(&service, &PubSubQos::BATCH)?;
+            listeners.push(
+                open_wakeup_service(&node, &name, &EventQos::WAKEUP)?
+                    .listener_builder()
+                    .create()
+                    .map_err(iox("create listener"))?,
+            );
+            streams.push(StreamPort {
+                link: k,
+                party,
+                channel,
+                service,
+                subscriber,
+                seq: StreamSeq::default(),
+                tags: 0,
+            });
+        }
+        files.push([
+            PartyFile::create(run_id, id, Party::A, &args.out_dir, args.fsync)?,
+            PartyFile::create(run_id, id, Party::B, &args.out_dir, args.fsync)?,
+        ]);
+    }
+    let ls_name = names::link_state(&run_id)?;
+    let ls_service = open_message_service::<LinkStateMsg>(&node, &ls_name, &PubSubQos::LINK_STATE)?;
+    let ls_sub = message_subscriber(&ls_service, &PubSubQos::LINK_STATE)?;
+    listeners.push(
+        open_wakeup_service(&node, &ls_name, &EventQos::WAKEUP)?
+            .listener_builder()
+            .create()
+            .map_err(iox("create listener"))?,
+    );
+    let mut rec = Recorder {
+        policy: args.fsync,
+        streams,
+        files,
+        link_ids: link_ids.clone(),
+        states: 0,
+        foreign_states: 0,
+        foreign_batches: 0,
+    };
+    rec.receive_all(&ls_sub)?;
+    info!(
+        run = %run_id, links = ?args.links, out_dir = %args.out_dir.display(),
+        fsync = args.fsync.name(), "recorder ready"
+    );
+    let waitset = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(iox("create waitset"))?;
+    let _guards = listeners
+        .iter()
+        .map(|l| waitset.attach_notification(l))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(iox("attach listener"))?;
+    let mut last_check = Instant::now();
+    let mut last_sync = Instant::now();
+    let fsync_every = Duration::from_millis(args.fsync_interval_ms.max(1));
+    let mut stop_reason = "signal";
+    loop {
+        let r = waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_millis(100),
+            )
+            .map_err(iox("wait"))?;
+        match r {
+            WaitSetRunResult::TerminationRequest => break,
+            WaitSetRunResult::Interrupt if node.wait(Duration::ZERO).is_err() => break,
+            _ => {}
+        }
+        for l in &listeners {
+            l.try_wait(|_| {}).map_err(iox("drain listener"))?;
+        }
+        let n = rec.receive_all(&ls_sub)?;
+        if rec.policy == Fsync::Periodic && last_sync.elapsed() >= fsync_every {
+            last_sync = Instant::now();
+            rec.sync_all()?;
+        }
+        if n == 0 && last_check.elapsed() >= Duration::from_millis(100) {
+            last_check = Instant::now();
+            node.try_cleanup_dead_nodes();
+            let done = rec.streams.iter().all(|s| {
+                s.seq.received() > 0 && s.service.dynamic_config().number_of_publishers() == 0
+            });
+            if args.exit_when_idle && done {
+                stop_reason = "sources done";
+                break;
+            }
+        }
+    }
+    // What is still queued for this subscriber is written before the files close.
+    rec.receive_all(&ls_sub)?;
+    rec.sync_all()?;
+    info!("stopped ({stop_reason})");
+    rec.print_summary();
+    if let Some(p) = &args.report {
+        std::fs::write(p, serde_json::to_string_pretty(&rec.report(&args))? + "\n")
+            .with_context(|| format!("write {}", p.display()))?;
+        info!("report written to {}", p.display());
+    }
+    Ok(())
+}
+
+impl Recorder {
+    /// Writes every link state and batch waiting; returns how many it took.
+    fn receive_all(&mut self, ls_sub: &Subscriber<Ipc, LinkStateMsg, ()>) -> Result<usize> {
+        let mut n = 0;
+        while let Some(s) = ls_sub.receive().map_err(iox("receive link state"))? {
+            n += 1;
+            let m = *s.payload();
+            match self.link_ids.iter().position(|&l| l == m.link_id) {
+                Some(k) => {
+                    self.states += 1;
+                    for f in &mut self.files[k] {
+                        f.write_state(&m, self.policy)?;
+                    }
+                }
+                None => self.foreign_states += 1,
+            }
+        }
+        for s in &mut self.streams {
+            while let Some(sample) = s.subscriber.receive().map_err(iox("receive batch"))? {
+                n += 1;
+                let h = *sample.user_header();
+                let link = self.link_ids[s.link];
+                if h.link_id != link || h.party != s.party.code() || h.channel != s.channel.code() {
+                    self.foreign_batches += 1;
+                    warn!(link = %link, "a batch with a foreign header on {}/{}; not recorded", s.party, s.channel);
+                    continue;
+                }
+                let file = &mut self.files[s.link][usize::from(s.party.code())];
+                match s.seq.observe(h.epoch, h.sequence) {
+                    Arrival::Stale => {
+                        warn!(link = %link, party = %s.party, channel = %s.channel, sequence = h.sequence,
+                            "stale batch (a retired epoch's): not recorded, counted");
+                        continue;
+                    }
+                    Arrival::Gap(g) | Arrival::NewEpoch { gap: Some(g), .. } => {
+                        warn!(link = %link, party = %s.party, channel = %s.channel, epoch = g.epoch,
+                            "gap: batches {}..={} lost ({}); recorded as a gap chunk", g.first, g.last, g.len());
+                        file.write_gap(s.channel, &g, self.policy)?;
+                    }
+                    _ => {}
+                }
+                s.tags += sample.payload().len() as u64;
+                file.write_batch(&h, sample.payload(), self.policy)?;
+            }
+        }
+        Ok(n)
+    }
+
+    fn sync_all(&mut self) -> Result<()> {
+        for f in self.files.iter_mut().flatten() {
+            f.sync()?;
+        }
+        Ok(())
+    }
+
+    fn print_summary(&self) {
+        for f in self.files.iter().flatten() {
+            info!(
+                "{}: {} chunks, {} bytes, {} fsyncs, {} segment(s)",
+                f.path.display(),
+                f.chunks,
+                f.bytes,
+                f.fsyncs,
+                f.segments.len()
+            );
+        }
+        for s in &self.streams {
+            info!(
+                link = %self.link_ids[s.link], party = %s.party, channel = %s.channel,
+                "{} batches ({} tags) recorded, {} lost in {} gaps, {} stale",
+                s.seq.received(), s.tags, s.seq.lost(), s.seq.gaps().len(), s.seq.stale()
+            );
+        }
+        info!(
+            "{} link states recorded, {} of other links ignored, {} foreign batches",
+            self.states, self.foreign_states, self.foreign_batches
+        );
+    }
+
+    fn report(&self, args: &Args) -> Value {
+        let files: Vec<Value> = self
+            .files
+            .iter()
+            .flatten()
+            .map(|f| {
+                json!({
+                    "link": f.link.to_string(),
+                    "party": f.party.name(),
+                    "chunks": f.chunks,
+                    "fsyncs": f.fsyncs,
+                    "segments": f.segments.iter().map(|(p, b)| json!({
+                        "path": p.display().to_string(),
+                        "bytes": b,
+                    })).collect::<Vec<_>>(),
+                })
+            })
+            .collect();
+        let streams: Vec<Value> = self
+            .streams
+            .iter()
+            .map(|s| {
+                json!({
+                    "link": self.link_ids[s.link].to_string(),
+                    "party": s.party.name(),
+                    "channel": s.channel.name(),
+                    "received": s.seq.received(),
+                    "tags": s.tags,
+                    "lost": s.seq.lost(),
+                    "stale": s.seq.stale(),
+                    "gaps": s.seq.gaps().iter().map(|g| json!({
+                        "epoch": g.epoch, "first": g.first, "last": g.last, "count": g.len(),
+                    })).collect::<Vec<_>>(),
+                })
+            })
+            .collect();
+        json!({
+            "run_id": args.run_id,
+            "fsync": args.fsync.name(),
+            "fsync_interval_ms": args.fsync_interval_ms,
+            "files": files,
+            "streams": streams,
+            "link_states": self.states,
+            "foreign_link_states": self.foreign_states,
+            "foreign_batches": self.foreign_batches,
+        })
+    }
+}

@@ -1,0 +1,776 @@
+//! `skyclock-replay`: publishes recorded timestamps into a live pipeline exactly as the sources
+//! and the geometry service would, so that a correlator cannot tell a recording from live
+//! hardware (hardware in the loop).
+//!
+//! - **Inputs.** Any supported format (native, PTU, a1, CSV), memory-mapped. A native recording
+//!   names its link and party in its header, and its channels are local (0) and remote (1); for
+//!   other formats the mapping is given: `FILE=LINK:PARTY:LOCAL,REMOTE` (file channels).
+//! - **Batches.** A native recording is replayed chunk by chunk: each recorded batch becomes one
+//!   batch again, with its recorded sequence number (so recorded gaps stay gaps) and a fresh
+//!   epoch per replay and loop. Other formats are cut at fixed edges of `--batch-ms` on the
+//!   file's own time, numbered from 0.
+//! - **Link states.** A native recording's link states are published on the run's link-state
+//!   service, each `--state-lead-s` ahead of the batches, as the geometry service does.
+//! - **Pacing.** `--speed real` publishes each batch when its end edge has passed in real time
+//!   since the first; a number is a speed factor; `max` is as fast as the subscribers'
+//!   backpressure allows. The delay between the scheduled and the actual publish time is kept
+//!   as an hdrhistogram (`--pacing-hgrm`) and summarised at exit.
+//! - **Looping** (`--loops`) replays the inputs again under a new epoch, which a correlator sees
+//!   as restarted producers.
+//! - **An injected offset** (`--offset-ps PARTY=PS`) moves every timestamp of one party, for
+//!   tests.
+
+use std::borrow::Cow;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use memmap2::Mmap;
+use serde_json::json;
+use skyclock_pipeline::convert::link_state_msg;
+use skyclock_pipeline::latency::Latency;
+use skyclock_timetags::native::{self, ChunkKind, LinkStateRecord, Recording, Recovery};
+use skyclock_timetags::{Format, TimeTags, FORMAT_HELP};
+use skyclock_wire::ports::{
+    batch_publisher, create_node, message_publisher, open_batch_service, open_message_service,
+    open_wakeup_service, publish_batch, wait_for_subscribers, BatchPublisher, BatchService,
+    DiscardCounter, Ipc,
+};
+use skyclock_wire::qos::{EventQos, PubSubQos};
+use skyclock_wire::{names, BatchHeader, Channel, LinkId, LinkStateMsg, Party, RunId};
+use tracing::{info, warn};
+
+/// Replays recorded timestamps into a live skyclock pipeline over iceoryx2.
+///
+/// Each INPUT is `FILE` (a native .skyc recording, which names its link and party) or
+/// `FILE=LINK:PARTY:LOCAL,REMOTE`: the link id, the party (a or b), and which of the file's
+/// channels is the party's local detector and which its remote one. A native file may be given
+/// a mapping too, to override its header.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about, after_help = FORMAT_HELP)]
+struct Args {
+    /// The recordings to replay, with their mappings (see above).
+    #[arg(required = true, value_name = "INPUT")]
+    inputs: Vec<String>,
+    /// Run id: the namespace of every service name (the correlator's --run-id).
+    #[arg(long)]
+    run_id: String,
+    /// The format of every non-native input (default: detected from magic bytes, then the
+    /// extension).
+    #[arg(long)]
+    from: Option<Format>,
+    /// Pacing: `real` (the recording's own pace), a speed factor (e.g. `10` for ten times
+    /// faster, `0.5` for half), or `max` (as fast as backpressure allows).
+    #[arg(long, default_value = "real")]
+    speed: String,
+    /// How many times to replay the inputs; each pass publishes under a new epoch.
+    #[arg(long, default_value_t = 1)]
+    loops: u32,
+    /// Batch length for non-native inputs, ms of the file's own time; batches are cut at
+    /// multiples of it.
+    #[arg(long, default_value_t = 10.0)]
+    batch_ms: f64,
+    /// Publish each recorded link state this long before the batches reach its time, s.
+    #[arg(long, default_value_t = 5.0)]
+    state_lead_s: f64,
+    /// Add PS picoseconds to every timestamp of PARTY (`b=1000000`; negative allowed), for
+    /// tests. Repeatable, one per party.
+    #[arg(long, value_name = "PARTY=PS", allow_negative_numbers = true)]
+    offset_ps: Vec<String>,
+    /// Subscribers each batch service must have before the first batch (the correlator, a
+    /// recorder, ...).
+    #[arg(long, default_value_t = 1)]
+    expect_subscribers: usize,
+    /// After the subscribers are there, wait this long before the first batch, ms (a
+    /// subscriber connects to a new publisher only at its next receive).
+    #[arg(long, default_value_t = 500)]
+    connect_grace_ms: u64,
+    /// How long a send retries on a subscriber's full buffer before it discards the batch for
+    /// that subscriber (counted), ms.
+    #[arg(long, default_value_t = 200)]
+    backpressure_deadline_ms: u64,
+    /// CSV of every batch published: link, party, epoch, sequence, channel, count, first_ps,
+    /// last_ps, publish_time_ns, discards. Default: none.
+    #[arg(long)]
+    publish_log: Option<PathBuf>,
+    /// The pacing delay (actual minus scheduled publish time) as an HdrHistogram
+    /// percentile-distribution file, values in us. Default: none.
+    #[arg(long)]
+    pacing_hgrm: Option<PathBuf>,
+    /// JSON report written at exit: batches, tags, link states, discards, pacing percentiles.
+    #[arg(long)]
+    report: Option<PathBuf>,
+}
+
+/// How fast to publish.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Pace {
+    /// A factor on the recording's pace (1 = real time).
+    Factor(f64),
+    /// As fast as possible.
+    Max,
+}
+
+fn parse_speed(s: &str) -> Result<Pace> {
+    match s {
+        "max" => Ok(Pace::Max),
+        "real" => Ok(Pace::Factor(1.0)),
+        x => match x.parse::<f64>() {
+            Ok(f) if f > 0.0 && f.is_finite() => Ok(Pace::Factor(f)),
+            _ => bail!("--speed {s:?}: expected real, max or a factor > 0"),
+        },
+    }
+}
+
+/// One input file and where its channels go.
+struct Input {
+    path: PathBuf,
+    map: Mmap,
+    format: Format,
+    link: LinkId,
+    party: Party,
+    /// File channel of the local and of the remote detector.
+    channels: [u8; 2],
+    /// Added to every timestamp, ps.
+    offset_ps: i64,
+    /// Decoded tags, for formats other than native.
+    tags: Option<TimeTags>,
+}
+
+/// One batch to publish.
+struct Event {
+    /// The batch's end edge on its party's clock (before any offset), ps: the schedule key.
+    end_ps: u64,
+    input: usize,
+    channel: Channel,
+    what: Source,
+}
+
+/// Where an event's timestamps are.
+enum Source {
+    /// A native chunk, by index, with its recorded epoch and sequence number.
+    Chunk {
+        index: usize,
+        epoch: u64,
+        sequence: u64,
+    },
+    /// A range of a decoded channel, with its batch number.
+    Range { lo: usize, hi: usize, sequence: u64 },
+}
+
+/// One output stream's ports and counters.
+struct Port {
+    link: LinkId,
+    party: Party,
+    channel: Channel,
+    service: BatchService,
+    publisher: BatchPublisher,
+    notifier: Notifier<Ipc>,
+    batches: u64,
+    tags: u64,
+}
+
+fn main() {
+    init_tracing();
+    if let Err(e) = run(Args::parse()) {
+        tracing::error!("{e:#}");
+        std::process::exit(1);
+    }
+}
+
+/// Logs to stderr; `RUST_LOG` overrides the level (default `info`).
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+}
+
+fn iox<E: core::fmt::Debug>(what: &'static str) -> impl Fn(E) -> anyhow::Error {
+    move |e| anyhow::anyhow!("{what}: {e:?}")
+}
+
+/// Maps `path` read-only.
+fn map(path: &Path) -> Result<Mmap> {
+    let file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    // SAFETY: read-only, and every reader bounds its accesses by the slice length. Another
+    // process truncating the file while it is mapped would fault; recordings are at rest.
+    unsafe { Mmap::map(&file) }.with_context(|| format!("cannot map {}", path.display()))
+}
+
+fn parse_offsets(specs: &[String]) -> Result<[i64; 2]> {
+    let mut out = [0i64; 2];
+    for s in specs {
+        let (p, v) = s
+            .split_once('=')
+            .with_context(|| format!("--offset-ps {s:?}: expected PARTY=PS, e.g. b=1000000"))?;
+        let party = Party::from_name(p).with_context(|| format!("--offset-ps {s:?}"))?;
+        out[usize::from(party.code())] = v
+            .parse()
+            .with_context(|| format!("--offset-ps {s:?}: PS must be an integer number of ps"))?;
+    }
+    Ok(out)
+}
+
+/// Parses `FILE[=LINK:PARTY[:LOCAL,REMOTE]]` and opens the file.
+fn open_input(spec: &str, from: Option<Format>, offsets: &[i64; 2]) -> Result<Input> {
+    let (file, mapping) = match spec.rsplit_once('=') {
+        Some((f, m)) if m.contains(':') => (f, Some(m)),
+        _ => (spec, None),
+    };
+    let path = PathBuf::from(file);
+    let data = map(&path)?;
+    let ext = path.extension().and_then(|e| e.to_str());
+    let format = match Format::detect(&data, ext) {
+        Some(Format::Native) => Format::Native,
+        detected => from.or(detected).with_context(|| {
+            format!(
+                "cannot tell the format of {}; give it with --from ({FORMAT_HELP})",
+                path.display()
+            )
+        })?,
+    };
+    let mut link = None;
+    let mut party = None;
+    let mut channels = [Channel::Local.code(), Channel::Remote.code()];
+    if format == Format::Native {
+        let rec = Recording::open(&data, Recovery::LastCompleteChunk)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        if !rec.header.link.is_empty() {
+            link = Some(LinkId::new(&rec.header.link).with_context(|| {
+                format!(
+                    "{}: the header's link {:?}",
+                    path.display(),
+                    rec.header.link
+                )
+            })?);
+        }
+        if !rec.header.party.is_empty() {
+            party = Some(
+                Party::from_name(&rec.header.party)
+                    .with_context(|| format!("{}: the header's party", path.display()))?,
+            );
+        }
+    }
+    if let Some(m) = mapping {
+        let parts: Vec<&str> = m.split(':').collect();
+        let bad = || format!("input {spec:?}: expected FILE=LINK:PARTY[:LOCAL,REMOTE]");
+        if parts.len() < 2 || parts.len() > 3 {
+            bail!(bad());
+        }
+        link = Some(LinkId::new(parts[0]).with_context(bad)?);
+        party = Some(Party::from_name(parts[1]).with_context(bad)?);
+        if let Some(c) = parts.get(2) {
+            let (l, r) = c.split_once(',').with_context(bad)?;
+            channels = [l.parse().with_context(bad)?, r.parse().with_context(bad)?];
+            if channels[0] == channels[1] {
+                bail!("input {spec:?}: the local and remote channels must differ");
+            }
+        }
+    }
+    let (Some(link), Some(party)) = (link, party) else {
+        bail!(
+            "input {}: which link and party? Give FILE=LINK:PARTY:LOCAL,REMOTE (a native \
+             recording names them in its header)",
+            path.display()
+        );
+    };
+    let tags = if format == Format::Native {
+        None
+    } else {
+        Some(
+            format
+                .read(&data)
+                .with_context(|| format!("cannot read {} as {format}", path.display()))?,
+        )
+    };
+    Ok(Input {
+        path,
+        map: data,
+        format,
+        link,
+        party,
+        channels,
+        offset_ps: offsets[usize::from(party.code())],
+        tags,
+    })
+}
+
+type States = Vec<(LinkId, Vec<LinkStateRecord>)>;
+
+/// The batches of every input, in publishing order (by end edge, then input order), and the
+/// link states of the native inputs per link, in time order.
+fn schedule(
+    inputs: &[Input],
+    recordings: &[Option<Recording<'_>>],
+    batch_ps: u64,
+) -> Result<(Vec<Event>, States)> {
+    let mut events = Vec::new();
+    let mut states: States = Vec::new();
+    for (k, inp) in inputs.iter().enumerate() {
+        if let Some(rec) = &recordings[k] {
+            if let Some(t) = &rec.tail {
+                warn!(
+                    "{}: the last {} bytes (from byte {}) are an incomplete chunk ({}); \
+                     replaying up to the last complete one",
+                    inp.path.display(),
+                    t.bytes,
+                    t.offset,
+                    t.error
+                );
+            }
+            let mut last_end = [0u64; 2];
+            for (i, c) in rec.chunks.iter().enumerate() {
+                if c.kind == ChunkKind::LinkStates {
+                    let native::ChunkData::LinkStates(r) = rec
+                        .chunk(i)
+                        .with_context(|| format!("{}: chunk {i}", inp.path.display()))?
+                    else {
+                        continue;
+                    };
+                    match states.iter_mut().find(|(l, _)| *l == inp.link) {
+                        Some((_, v)) => v.extend(r),
+                        None => states.push((inp.link, r)),
+                    }
+                    continue;
+                }
+                if c.kind != ChunkKind::Timestamps {
+                    continue;
+                }
+                let Some(slot) = inp.channels.iter().position(|&ch| ch == c.channel) else {
+                    continue;
+                };
+                let end = if c.count > 0 {
+                    c.end_ps
+                } else {
+                    last_end[slot]
+                };
+                last_end[slot] = end;
+                events.push(Event {
+                    end_ps: end,
+                    input: k,
+                    channel: if slot == 0 {
+                        Channel::Local
+                    } else {
+                        Channel::Remote
+                    },
+                    what: Source::Chunk {
+                        index: i,
+                        epoch: c.span.epoch,
+                        sequence: c.span.seq_first,
+                    },
+                });
+            }
+        } else if let Some(tags) = &inp.tags {
+            let empty = Vec::new();
+            let chans: Vec<&Vec<u64>> = inp
+                .channels
+                .iter()
+                .map(|c| tags.channels.get(c).unwrap_or(&empty))
+                .collect();
+            let first = chans.iter().filter_map(|t| t.first()).min().copied();
+            let last = chans.iter().filter_map(|t| t.last()).max().copied();
+            let (Some(first), Some(last)) = (first, last) else {
+                warn!(
+                    "{}: no timestamps on channels {:?}",
+                    inp.path.display(),
+                    inp.channels
+                );
+                continue;
+            };
+            let k0 = first / batch_ps;
+            let k1 = last / batch_ps;
+            for (slot, times) in chans.iter().enumerate() {
+                let mut lo = 0;
+                for (seq, kb) in (k0..=k1).enumerate() {
+                    let end = (kb + 1).saturating_mul(batch_ps);
+                    let hi = lo + times[lo..].partition_point(|&t| t < end);
+                    events.push(Event {
+                        end_ps: end,
+                        input: k,
+                        channel: if slot == 0 {
+                            Channel::Local
+                        } else {
+                            Channel::Remote
+                        },
+                        what: Source::Range {
+                            lo,
+                            hi,
+                            sequence: seq as u64,
+                        },
+                    });
+                    lo = hi;
+                }
+            }
+        }
+    }
+    events.sort_by_key(|e| e.end_ps);
+    for (_, v) in &mut states {
+        v.sort_by_key(|r| r.sim_time_ps);
+        v.dedup_by_key(|r| r.sim_time_ps);
+    }
+    Ok((events, states))
+}
+
+/// A new epoch for each replay and pass that keeps recorded restarts distinct (SplitMix64 of
+/// the recorded epoch, the replay's nonce and the pass).
+fn epoch_for(recorded: u64, nonce: u64, pass: u32) -> u64 {
+    let mut z = recorded ^ nonce.rotate_left(17) ^ (u64::from(pass) << 48);
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+fn shifted(tags: &[u64], offset_ps: i64, path: &Path) -> Result<Vec<u64>> {
+    tags.iter()
+        .map(|&t| {
+            t.checked_add_signed(offset_ps).with_context(|| {
+                format!(
+                    "{}: timestamp {t} ps moved by {offset_ps} ps leaves the u64 range",
+                    path.display()
+                )
+            })
+        })
+        .collect()
+}
+
+fn run(args: Args) -> Result<()> {
+    let run_id = RunId::new(&args.run_id).context("--run-id")?;
+    let pace = parse_speed(&args.speed)?;
+    anyhow::ensure!(
+        args.batch_ms > 0.0 && args.batch_ms.is_finite(),
+        "--batch-ms must be > 0"
+    );
+    anyhow::ensure!(args.state_lead_s >= 0.0, "--state-lead-s must be >= 0");
+    let offsets = parse_offsets(&args.offset_ps)?;
+    let inputs = args
+        .inputs
+        .iter()
+        .map(|s| open_input(s, args.from, &offsets))
+        .collect::<Result<Vec<_>>>()?;
+    let batch_ps = (args.batch_ms * 1e9).round() as u64;
+    let recordings = inputs
+        .iter()
+        .map(|inp| match inp.format {
+            Format::Native => Recording::open(&inp.map, Recovery::LastCompleteChunk)
+                .map(Some)
+                .with_context(|| format!("cannot read {}", inp.path.display())),
+            _ => Ok(None),
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let (events, states) = schedule(&inputs, &recordings, batch_ps)?;
+    for inp in &inputs {
+        info!(
+            "{} ({}): link {}, party {}, channels local={} remote={}, offset {} ps",
+            inp.path.display(),
+            inp.format,
+            inp.link,
+            inp.party,
+            inp.channels[0],
+            inp.channels[1],
+            inp.offset_ps
+        );
+    }
+    info!(
+        "{} batches and {} link states to replay per pass, {} pass(es), speed {}",
+        events.len(),
+        states.iter().map(|(_, v)| v.len()).sum::<usize>(),
+        args.loops,
+        args.speed
+    );
+
+    let node = create_node(
+        &format!("skyclock-replay-{run_id}"),
+        SignalHandlingMode::HandleTerminationRequests,
+    )?;
+    let deadline = Duration::from_millis(args.backpressure_deadline_ms);
+    let discards = DiscardCounter::default();
+    let mut ports: Vec<Port> = Vec::new();
+    for inp in &inputs {
+        for channel in [Channel::Local, Channel::Remote] {
+            if ports
+                .iter()
+                .any(|p| p.link == inp.link && p.party == inp.party && p.channel == channel)
+            {
+                continue;
+            }
+            let name = names::batch(&run_id, &inp.link, inp.party, channel)?;
+            let service = open_batch_service(&node, &name, &PubSubQos::BATCH)?;
+            let publisher = batch_publisher(&service, &PubSubQos::BATCH, deadline, &discards)?;
+            let notifier = open_wakeup_service(&node, &name, &EventQos::WAKEUP)?
+                .notifier_builder()
+                .create()
+                .map_err(iox("create notifier"))?;
+            ports.push(Port {
+                link: inp.link,
+                party: inp.party,
+                channel,
+                service,
+                publisher,
+                notifier,
+                batches: 0,
+                tags: 0,
+            });
+        }
+    }
+    let port_of = |inp: &Input, channel: Channel| {
+        ports
+            .iter()
+            .position(|p| p.link == inp.link && p.party == inp.party && p.channel == channel)
+            .expect("a port per input channel")
+    };
+    let event_ports: Vec<usize> = events
+        .iter()
+        .map(|e| port_of(&inputs[e.input], e.channel))
+        .collect();
+    let ls_name = names::link_state(&run_id)?;
+    let ls_service = open_message_service::<LinkStateMsg>(&node, &ls_name, &PubSubQos::LINK_STATE)?;
+    let state_discards = DiscardCounter::default();
+    let ls_pub = message_publisher(
+        &ls_service,
+        &PubSubQos::LINK_STATE,
+        deadline,
+        &state_discards,
+    )?;
+    let ls_notifier = open_wakeup_service(&node, &ls_name, &EventQos::WAKEUP)?
+        .notifier_builder()
+        .create()
+        .map_err(iox("create notifier"))?;
+
+    let n = args.expect_subscribers;
+    let waiting = |have| info!("waiting for {n} subscriber(s) per batch service (have {have})");
+    if !wait_for_subscribers(&node, ports.iter().map(|p| &p.service), n, waiting)
+        || (args.expect_subscribers > 0
+            && node
+                .wait(Duration::from_millis(args.connect_grace_ms))
+                .is_err())
+    {
+        info!("stopped before the first batch");
+        return Ok(());
+    }
+    for p in &ports {
+        p.publisher
+            .update_connections()
+            .map_err(iox("update connections"))?;
+    }
+    ls_pub
+        .update_connections()
+        .map_err(iox("update connections"))?;
+
+    let mut log = match &args.publish_log {
+        Some(p) => {
+            let mut w =
+                BufWriter::new(File::create(p).with_context(|| format!("create {}", p.display()))?);
+            writeln!(
+                w,
+                "link,party,epoch,sequence,channel,count,first_ps,last_ps,publish_time_ns,discards"
+            )?;
+            Some(w)
+        }
+        None => None,
+    };
+    let nonce = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+        ^ u64::from(std::process::id());
+    let lead_ps = (args.state_lead_s * 1e12) as u64;
+    let mut pacing = Latency::default();
+    let mut states_sent = 0u64;
+    let mut stopped = false;
+    let base_ps = events.first().map_or(0, |e| e.end_ps);
+    'passes: for pass in 0..args.loops.max(1) {
+        let started = Instant::now();
+        let mut next_state = vec![0usize; states.len()];
+        for (e, &pi) in events.iter().zip(&event_ports) {
+            // The link states up to this batch's time plus the lead, first.
+            for (si, (link, list)) in states.iter().enumerate() {
+                let mut sent_any = false;
+                while let Some(r) = list.get(next_state[si]) {
+                    if r.sim_time_ps > e.end_ps.saturating_add(lead_ps) {
+                        break;
+                    }
+                    ls_pub
+                        .send_copy(link_state_msg(*link, r))
+                        .map_err(iox("send link state"))?;
+                    next_state[si] += 1;
+                    states_sent += 1;
+                    sent_any = true;
+                }
+                if sent_any {
+                    ls_notifier.notify().map_err(iox("notify link state"))?;
+                }
+            }
+            let scheduled = match pace {
+                Pace::Max => Duration::ZERO,
+                Pace::Factor(f) => {
+                    Duration::from_secs_f64((e.end_ps.saturating_sub(base_ps)) as f64 * 1e-12 / f)
+                }
+            };
+            loop {
+                let wait = scheduled.saturating_sub(started.elapsed());
+                if node.wait(wait.min(Duration::from_millis(100))).is_err() {
+                    stopped = true;
+                    break 'passes;
+                }
+                if wait <= Duration::from_millis(100) {
+                    break;
+                }
+            }
+            let inp = &inputs[e.input];
+            // A native chunk's timestamps are a slice of the mapping (checked: CRC and order).
+            let (tags, epoch, sequence): (Cow<'_, [u64]>, u64, u64) = match &e.what {
+                Source::Chunk {
+                    index,
+                    epoch,
+                    sequence,
+                } => {
+                    let rec = recordings[e.input].as_ref().expect("a native input");
+                    let t = rec
+                        .timestamps(*index)
+                        .with_context(|| format!("{}: chunk {index}", inp.path.display()))?;
+                    (t, *epoch, *sequence)
+                }
+                Source::Range { lo, hi, sequence } => {
+                    let slot = usize::from(e.channel.code());
+                    let times = inp
+                        .tags
+                        .as_ref()
+                        .and_then(|t| t.channels.get(&inp.channels[slot]))
+                        .map_or(&[][..], |v| &v[..]);
+                    (Cow::Borrowed(&times[*lo..*hi]), 0, *sequence)
+                }
+            };
+            let tags = if inp.offset_ps != 0 {
+                Cow::Owned(shifted(&tags, inp.offset_ps, &inp.path)?)
+            } else {
+                tags
+            };
+            let p = &mut ports[pi];
+            let header = BatchHeader {
+                run_id,
+                link_id: p.link,
+                epoch: epoch_for(epoch, nonce, pass),
+                sequence,
+                first_ps: tags.first().copied().unwrap_or(0),
+                last_ps: tags.last().copied().unwrap_or(0),
+                count: tags.len() as u64,
+                publish_time_ns: 0,
+                party: p.party.code(),
+                channel: p.channel.code(),
+                reserved_0: [0; 6],
+            };
+            let before = discards.get();
+            let sent = publish_batch(&p.publisher, &p.notifier, header, &tags)?;
+            if pace != Pace::Max {
+                pacing.record(started.elapsed().saturating_sub(scheduled).as_nanos() as u64);
+            }
+            let lost = discards.get() - before;
+            if lost > 0 {
+                warn!(
+                    link = %p.link, party = %p.party, channel = %p.channel, sequence, lost,
+                    "a subscriber's buffer stayed full past the backpressure deadline; batch discarded for it"
+                );
+                node.try_cleanup_dead_nodes();
+            }
+            p.batches += 1;
+            p.tags += tags.len() as u64;
+            if let Some(w) = &mut log {
+                writeln!(
+                    w,
+                    "{},{},{},{},{},{},{},{},{},{lost}",
+                    p.link,
+                    p.party,
+                    sent.epoch,
+                    sequence,
+                    p.channel,
+                    sent.count,
+                    sent.first_ps,
+                    sent.last_ps,
+                    sent.publish_time_ns
+                )?;
+                w.flush()?;
+            }
+        }
+        // The states after the last batch.
+        for (si, (link, list)) in states.iter().enumerate() {
+            for r in &list[next_state[si]..] {
+                ls_pub
+                    .send_copy(link_state_msg(*link, r))
+                    .map_err(iox("send link state"))?;
+                states_sent += 1;
+            }
+        }
+        ls_notifier.notify().map_err(iox("notify link state"))?;
+        info!(
+            pass,
+            "pass done in {:.3} s",
+            started.elapsed().as_secs_f64()
+        );
+    }
+    let batches: u64 = ports.iter().map(|p| p.batches).sum();
+    let tags: u64 = ports.iter().map(|p| p.tags).sum();
+    let pct = pacing.percentiles();
+    info!(
+        stopped_by_signal = stopped,
+        "summary: {batches} batches ({tags} tags) and {states_sent} link states published, \
+         {} batch and {} state discards; pacing delay p50 {} ns, p99 {} ns, max {} ns ({} batches)",
+        discards.get(),
+        state_discards.get(),
+        pct.p50_ns,
+        pct.p99_ns,
+        pct.max_ns,
+        pct.count
+    );
+    if let Some(p) = &args.pacing_hgrm {
+        std::fs::write(p, pacing.hgrm()).with_context(|| format!("write {}", p.display()))?;
+    }
+    if let Some(path) = &args.report {
+        let streams: Vec<_> = ports
+            .iter()
+            .map(|p| {
+                json!({
+                    "link": p.link.to_string(), "party": p.party.name(),
+                    "channel": p.channel.name(), "batches": p.batches, "tags": p.tags,
+                })
+            })
+            .collect();
+        let report = json!({
+            "run_id": args.run_id,
+            "speed": args.speed,
+            "passes": args.loops,
+            "batches": batches,
+            "tags": tags,
+            "link_states": states_sent,
+            "batch_discards": discards.get(),
+            "state_discards": state_discards.get(),
+            "streams": streams,
+            "pacing_delay_ns": {
+                "p50_ns": pct.p50_ns, "p90_ns": pct.p90_ns, "p99_ns": pct.p99_ns,
+                "p999_ns": pct.p999_ns, "max_ns": pct.max_ns, "count": pct.count,
+            },
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
+            .with_context(|| format!("write {}", path.display()))?;
+    }
+    // The batch publishers go now, so that an idle-exiting correlator sees the end; the state
+    // publisher stays until its subscribers leave, as the geometry service does, so that no
+    // undelivered state goes with it.
+    drop(ports);
+    if !stopped {
+        while ls_service.dynamic_config().number_of_subscribers() > 0 {
+            if node.wait(Duration::from_millis(100)).is_err() {
+                break;
+            }
+        }
+    }
+    Ok(())
+}

@@ -47,6 +47,17 @@ fn live_source(run: &Run, l: &LinkArgs, party: &str, deadline_ms: &str) -> Vec<S
 
 /// Replays `files` into a fresh correlator of a fresh run; returns the estimates CSV text.
 fn replay(tag: &str, link: &str, files: &[String], speed: &str) -> String {
+    replay_with(tag, link, files, &["--speed", speed], &[])
+}
+
+/// As [`replay`], with extra replay and correlator arguments.
+fn replay_with(
+    tag: &str,
+    link: &str,
+    files: &[String],
+    replay_args: &[&str],
+    corr_args: &[&str],
+) -> String {
     let mut run = Run::new(tag, &[link], DEADLINE);
     let out = run.dir.join("out");
     std::fs::create_dir_all(&out).unwrap();
@@ -58,19 +69,21 @@ fn replay(tag: &str, link: &str, files: &[String], speed: &str) -> String {
         seed: 0,
     }
     .correlator(&run, &out);
+    let corr: Vec<String> = corr
+        .into_iter()
+        .chain(corr_args.iter().map(|s| s.to_string()))
+        .collect();
     let c = run.spawn("correlator", "skyclock-correlator", &corr);
-    let mut args: Vec<String> = vec![
-        "--run-id".into(),
-        run.id.clone(),
-        "--speed".into(),
-        speed.into(),
+    let mut args: Vec<String> = vec!["--run-id".into(), run.id.clone()];
+    args.extend(replay_args.iter().map(|s| s.to_string()));
+    args.extend([
         "--backpressure-deadline-ms".into(),
         "20000".into(),
         "--report".into(),
         out.join("replay.json").display().to_string(),
         "--pacing-hgrm".into(),
         out.join("pacing.hgrm").display().to_string(),
-    ];
+    ]);
     args.extend(files.iter().cloned());
     let r = run.spawn("replay", "skyclock-replay", &args);
     run.wait_ok(r);

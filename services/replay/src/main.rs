@@ -106,6 +106,10 @@ struct Args {
     /// JSON report written at exit: batches, tags, link states, discards, pacing percentiles.
     #[arg(long)]
     report: Option<PathBuf>,
+    /// Print the inputs' links, comma-separated, and whether every input carries link states
+    /// (`states=yes|no`), then exit without publishing (for launch scripts).
+    #[arg(long)]
+    print_links: bool,
 }
 
 /// How fast to publish.
@@ -468,6 +472,23 @@ fn run(args: Args) -> Result<()> {
         })
         .collect::<Result<Vec<_>>>()?;
     let (events, states) = schedule(&inputs, &recordings, batch_ps)?;
+    if args.print_links {
+        let mut links: Vec<String> = Vec::new();
+        for inp in &inputs {
+            if !links.contains(&inp.link.to_string()) {
+                links.push(inp.link.to_string());
+            }
+        }
+        let all_states = inputs
+            .iter()
+            .all(|inp| states.iter().any(|(l, v)| *l == inp.link && !v.is_empty()));
+        println!(
+            "{} states={}",
+            links.join(","),
+            if all_states { "yes" } else { "no" }
+        );
+        return Ok(());
+    }
     for inp in &inputs {
         info!(
             "{} ({}): link {}, party {}, channels local={} remote={}, offset {} ps",

@@ -5,7 +5,11 @@
 //! binary parses flags, reads scenario files, shows progress and writes CSV, JSON and PNG.
 
 mod common;
+mod convert;
+mod correlate;
+mod files;
 mod fom;
+mod inspect;
 mod link;
 mod nmin;
 mod paper;
@@ -47,6 +51,15 @@ enum Command {
     Nmin(nmin::Args),
     /// The paper's tables (arXiv:2311.11155 Tables 1 and 2) next to skyclock's computed values.
     Paper(paper::Args),
+    /// What a time-tag file (a1, PTU, CSV, native) holds: format, header, channels, event
+    /// counts, rates (1/s), duration (s), overflows, markers and gaps.
+    Inspect(inspect::Args),
+    /// Converts a time-tag file between the native, a1, PTU and CSV formats, keeping every
+    /// detection (a1 rounds times to 1/256 ns).
+    Convert(convert::Args),
+    /// The time offset dt (ps) and frequency offset df between two time-tag files of one
+    /// clock pair, such that (TARGET - dt) / (1 + df) lines up with REF.
+    Correlate(correlate::Args),
     /// Prints a scenario as TOML with every field and its value (a starting point for a file).
     Scenario(common::ScenarioArgs),
 }
@@ -60,6 +73,9 @@ fn main() -> std::process::ExitCode {
         Command::Paper(a) => paper::run(a),
         Command::Link(a) => link::run(a),
         Command::Nmin(a) => nmin::run(a),
+        Command::Inspect(a) => inspect::run(a),
+        Command::Convert(a) => convert::run(a),
+        Command::Correlate(a) => correlate::run(a),
         Command::Scenario(a) => common::print_scenario(a),
     };
     match result {

@@ -329,13 +329,7 @@ pub fn acquire(
 ) -> Result<AcquireOutcome, CorrelateError> {
     params.validate()?;
     tags.validate()?;
-    if end_ps <= start_ps || end_ps > i64::MAX as u64 {
-        return Err(CorrelateError::InvalidParameter {
-            name: "span",
-            value: end_ps as f64 - start_ps as f64,
-            allowed: "end_ps > start_ps, both below 2^63",
-        });
-    }
+    let span = check_span(start_ps, end_ps)?;
     let drift_centre = match range_rate_mps {
         Some(v) => {
             check_range("range_rate_mps", v, -1e6, 1e6, "|v| <= 1e6 m/s")?;
@@ -343,7 +337,6 @@ pub fn acquire(
         }
         None => 0.0,
     };
-    let span = (start_ps as i64, end_ps as i64);
     let fail = |dir, (reason, significance): Failure| AcquireOutcome::Failed {
         reason,
         direction: dir,
@@ -358,6 +351,162 @@ pub fn acquire(
         Err(f) => return Ok(fail(Direction::BA, f)),
     };
     Ok(AcquireOutcome::Locked(Lock { ab, ba }))
+}
+
+/// The span `[start_ps, end_ps)` as signed times, or why it is not a span.
+fn check_span(start_ps: u64, end_ps: u64) -> Result<(i64, i64), CorrelateError> {
+    if end_ps <= start_ps || end_ps > i64::MAX as u64 {
+        return Err(CorrelateError::InvalidParameter {
+            name: "span",
+            value: end_ps as f64 - start_ps as f64,
+            allowed: "end_ps > start_ps, both below 2^63",
+        });
+    }
+    Ok((start_ps as i64, end_ps as i64))
+}
+
+/// The time and frequency offset of a target clock against a reference clock, from the one
+/// peak of their two timestamp streams ([`acquire_pair`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PairFit {
+    /// The time offset `dt`, in ps: `(s - dt) / (1 + df)` puts a target time `s` on the
+    /// reference clock. It is the target clock's reading at the reference's time zero: the
+    /// peak line extrapolated to target time 0, `T(0) / (1 - d)` ([`acquire_pair`]).
+    pub dt_ps: f64,
+    /// Standard error of `dt_ps`, in ps (it includes the extrapolation from the span centre
+    /// to target time 0).
+    pub sigma_dt_ps: f64,
+    /// The fractional frequency offset `df` of the target clock against the reference clock.
+    pub df: f64,
+    /// Standard error of `df`.
+    pub sigma_df: f64,
+    /// The refined peak of `T = s - t` (target tag minus reference tag) as a line in target
+    /// time, referred to the span's centre.
+    pub peak: PeakFit,
+}
+
+/// The result of [`acquire_pair`] on valid input.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PairOutcome {
+    /// The peak was found and refined.
+    Locked(PairFit),
+    /// The peak could not be found; the correlator says why instead of guessing.
+    Failed {
+        /// Why.
+        reason: Reason,
+        /// The best coarse significance seen (0 if none was computed).
+        significance: f64,
+    },
+}
+
+/// Finds the time offset `dt` and frequency offset `df` between two streams of one clock pair
+/// (two detectors that see the same photon pairs, each on its own clock), over the
+/// target-time span `[start_ps, end_ps)`, with no prior: the FFT cross-correlation and the
+/// coincidence refinement of [`acquire`], on one direction.
+///
+/// Times are each stream's own ps from its tagger's time zero. The reference should cover the
+/// span widened by `params.offset_range_ps` on both sides; the frequency offset is searched
+/// within `+-params.drift_range`.
+///
+/// # The offsets, from the peak line
+///
+/// A pair's target tag `s` and reference tag `t` differ by `T(s) = s - t`, and the refined
+/// peak is the line `T(s) = o + d (s - c)` in target time, referred to the span centre `c`
+/// (`o` = `peak.line.offset_ps`, `d` = `peak.line.drift`, `c` = `peak.line.ref_time_ps`).
+/// A target time `s` therefore lines up with the reference time
+///
+/// `t = s - T(s) = (1 - d) s - (o - d c) = (1 - d) s - T(0)`.
+///
+/// Equating this with `t = (s - dt) / (1 + df)` term by term:
+/// - `1 / (1 + df) = 1 - d`, so `df = d / (1 - d)`;
+/// - `dt / (1 + df) = T(0)`, so `dt = T(0) / (1 - d) = (o - d c) / (1 - d)`.
+///
+/// The standard errors follow to first order: with `s_o` the peak's at the centre and `s_d`
+/// the drift's, `s_T(0)^2 = s_o^2 + c^2 s_d^2` (the covariance of `o` and `d` vanishes when
+/// the coincidences' mean time is the span centre, as for a steady rate), then
+/// `s_dt^2 = s_T(0)^2 / (1 - d)^2 + T(0)^2 s_d^2 / (1 - d)^4` (the cross term, of order
+/// `|dt| s_d`, below 0.1 ps within the default ranges, is left out) and
+/// `s_df = s_d / (1 - d)^2`. When the span shows a significant curvature
+/// (`peak.drift_rate_per_s != 0`), `dt` and `df` are those of the tangent at the centre.
+///
+/// The coincidence scans loop over the sparser stream, so the peak is found as `c_AB`
+/// (target as B's remote detector, reference as A's local one) when the target is the
+/// sparser, and as `c_BA` (target as B's local detector, `T_BA = t - s`) otherwise; the
+/// reported `peak` is always `T = s - t`.
+///
+/// Errors are for bad input only (an empty or unsorted stream, bad parameters, an empty
+/// span); they name the reference [`Channel::ALocal`] and the target [`Channel::BRemote`].
+/// A statistical failure is a [`PairOutcome::Failed`] with its [`Reason`].
+pub fn acquire_pair(
+    reference_ps: &[u64],
+    target_ps: &[u64],
+    start_ps: u64,
+    end_ps: u64,
+    params: &AcquireParams,
+) -> Result<PairOutcome, CorrelateError> {
+    params.validate()?;
+    for (channel, tags) in [
+        (Channel::ALocal, reference_ps),
+        (Channel::BRemote, target_ps),
+    ] {
+        if tags.is_empty() {
+            return Err(CorrelateError::EmptyStream { channel });
+        }
+        check_sorted(channel, tags)?;
+    }
+    let span = check_span(start_ps, end_ps)?;
+    let range = params.offset_range_ps.ceil() as i64;
+    let reference_in = slice_in(reference_ps, span.0 - range, span.1 + range).len();
+    let target_in = slice_in(target_ps, span.0, span.1).len();
+    let (dir, sign) = if target_in <= reference_in {
+        (Direction::AB, 1.0)
+    } else {
+        (Direction::BA, -1.0)
+    };
+    let tags = match dir {
+        Direction::AB => LinkTags {
+            a_local_ps: reference_ps,
+            a_remote_ps: &[],
+            b_local_ps: &[],
+            b_remote_ps: target_ps,
+        },
+        Direction::BA => LinkTags {
+            a_local_ps: &[],
+            a_remote_ps: reference_ps,
+            b_local_ps: target_ps,
+            b_remote_ps: &[],
+        },
+    };
+    let fit = match acquire_direction(&tags, dir, span, 0.0, params) {
+        Ok(fit) => fit,
+        Err((reason, significance)) => {
+            return Ok(PairOutcome::Failed {
+                reason,
+                significance,
+            })
+        }
+    };
+    let peak = PeakFit {
+        line: PeakLine {
+            ref_time_ps: fit.line.ref_time_ps,
+            offset_ps: sign * fit.line.offset_ps,
+            drift: sign * fit.line.drift,
+        },
+        drift_rate_per_s: sign * fit.drift_rate_per_s,
+        ..fit
+    };
+    let d = peak.line.drift;
+    let keep = 1.0 - d;
+    let t0_ps = peak.line.at(0);
+    let centre_ps = peak.line.ref_time_ps as f64;
+    let sigma_t0_ps = peak.sigma_ps.hypot(centre_ps * peak.drift_sigma);
+    Ok(PairOutcome::Locked(PairFit {
+        dt_ps: t0_ps / keep,
+        sigma_dt_ps: (sigma_t0_ps / keep).hypot(t0_ps * peak.drift_sigma / (keep * keep)),
+        df: d / keep,
+        sigma_df: peak.drift_sigma / (keep * keep),
+        peak,
+    }))
 }
 
 /// Band half-widths, in units of the peak RMS, of the fit, and of the side bands that measure
@@ -999,5 +1148,154 @@ mod tests {
         }
         assert!(acquire(&t, 10, 10, None, &p).is_err());
         assert!(acquire(&t, 0, 10, Some(f64::INFINITY), &p).is_err());
+    }
+
+    /// A clock pair as two streams: the reference is A's clock (true time), the target B's,
+    /// `s = t (1 + y) + delta0` (no light time), so `dt = delta0` and `df = y` exactly.
+    /// `dense_target` picks which side carries the 1e5 /s singles.
+    fn clock_pair(link: &Link, seed: u64, dense_target: bool) -> (Vec<u64>, Vec<u64>) {
+        let s = link.generate(seed);
+        if dense_target {
+            // Pairs born at B: B local is the target, A remote the reference.
+            (s.a_remote, s.b_local)
+        } else {
+            // Pairs born at A: A local is the reference, B remote the target.
+            (s.a_local, s.b_remote)
+        }
+    }
+
+    fn pair_of(out: PairOutcome) -> PairFit {
+        match out {
+            PairOutcome::Locked(fit) => fit,
+            PairOutcome::Failed { reason, .. } => panic!("no lock: {reason}"),
+        }
+    }
+
+    fn pair_link() -> Link {
+        Link {
+            light_ps: 0.0,
+            delta0_ps: -43_210_987.6,
+            freq_offset: 7.3e-6,
+            ..Link::default()
+        }
+    }
+
+    /// Both scan orders (sparse target, dense target) recover the injected offsets at the
+    /// target's time zero, 1.5 s before the span centre: within 10 ps and 1e-10, and within
+    /// 5 of their reported standard errors.
+    #[test]
+    fn pair_recovers_dt_and_df_at_target_time_zero() {
+        let link = pair_link();
+        for dense_target in [false, true] {
+            let (reference, target) = clock_pair(&link, 21, dense_target);
+            let (lo, hi) = (target[0], target[target.len() - 1] + 1);
+            let fit = pair_of(
+                acquire_pair(&reference, &target, lo, hi, &AcquireParams::default()).unwrap(),
+            );
+            let dt_err = fit.dt_ps - link.delta0_ps;
+            let df_err = fit.df - link.freq_offset;
+            assert!(
+                dt_err.abs() < 10.0 && dt_err.abs() < 5.0 * fit.sigma_dt_ps,
+                "dense target {dense_target}: dt error {dt_err} ps, sigma {}",
+                fit.sigma_dt_ps
+            );
+            assert!(
+                df_err.abs() < 1e-10 && df_err.abs() < 5.0 * fit.sigma_df,
+                "dense target {dense_target}: df error {df_err}, sigma {}",
+                fit.sigma_df
+            );
+            // The reported peak is target minus reference whatever the scan order: about
+            // delta0 + y s at the centre.
+            let centre = fit.peak.line.ref_time_ps as f64;
+            let expected = link.delta0_ps
+                + link.freq_offset * (centre - link.delta0_ps) / (1.0 + link.freq_offset);
+            assert!((fit.peak.line.offset_ps - expected).abs() < 10.0);
+            assert!(fit.peak.coincidences > 10_000, "{}", fit.peak.coincidences);
+        }
+    }
+
+    /// Swapping the files inverts the map: `t = (s - dt) / (1 + df)` gives
+    /// `s = (t - dt') / (1 + df')` with `dt' = -dt / (1 + df)` and `df' = -df / (1 + df)`.
+    #[test]
+    fn swapped_pair_gives_the_inverse_map() {
+        let link = pair_link();
+        let (reference, target) = clock_pair(&link, 4, false);
+        let p = AcquireParams::default();
+        let fwd = pair_of(
+            acquire_pair(
+                &reference,
+                &target,
+                target[0],
+                target[target.len() - 1] + 1,
+                &p,
+            )
+            .unwrap(),
+        );
+        let back = pair_of(
+            acquire_pair(
+                &target,
+                &reference,
+                reference[0],
+                reference[reference.len() - 1] + 1,
+                &p,
+            )
+            .unwrap(),
+        );
+        let dt_inv = -fwd.dt_ps / (1.0 + fwd.df);
+        let df_inv = -fwd.df / (1.0 + fwd.df);
+        assert!(
+            (back.dt_ps - dt_inv).abs() < 5.0 * back.sigma_dt_ps.hypot(fwd.sigma_dt_ps),
+            "{} vs {dt_inv}",
+            back.dt_ps
+        );
+        assert!((back.df - df_inv).abs() < 5.0 * back.sigma_df.hypot(fwd.sigma_df));
+    }
+
+    #[test]
+    fn unrelated_pair_fails_with_a_reason() {
+        let link = Link {
+            pair_rate_hz: 1e-3,
+            ..pair_link()
+        };
+        let (reference, target) = clock_pair(&link, 8, false);
+        let out = acquire_pair(
+            &reference,
+            &target,
+            target[0],
+            target[target.len() - 1] + 1,
+            &AcquireParams::default(),
+        )
+        .unwrap();
+        assert!(
+            matches!(
+                out,
+                PairOutcome::Failed {
+                    reason: Reason::NoSignificantPeak | Reason::AmbiguousPeak,
+                    ..
+                }
+            ),
+            "{out:?}"
+        );
+    }
+
+    #[test]
+    fn pair_bad_input_names_reference_and_target() {
+        let good = [1u64, 2, 3];
+        let p = AcquireParams::default();
+        assert_eq!(
+            acquire_pair(&[], &good, 0, 10, &p),
+            Err(CorrelateError::EmptyStream {
+                channel: Channel::ALocal
+            })
+        );
+        assert!(matches!(
+            acquire_pair(&good, &[3, 1], 0, 10, &p),
+            Err(CorrelateError::Unsorted {
+                channel: Channel::BRemote,
+                index: 1,
+                ..
+            })
+        ));
+        assert!(acquire_pair(&good, &good, 10, 10, &p).is_err());
     }
 }

@@ -8,6 +8,9 @@
 //!
 //! - [`acquire`] finds both peaks with no prior: a folded FFT cross-correlation under a few
 //!   drift hypotheses, then coincidence-list refinement down to the tagger's resolution.
+//! - [`acquire_pair`] does the same for one direction: the time offset `dt` and frequency
+//!   offset `df` of a target stream against a reference stream, such that
+//!   `(target - dt) / (1 + df)` lines up with the reference.
 //! - [`Correlator`] streams: it acquires, tracks by direct coincidence counting around the
 //!   predicted peaks, notices loss of lock and re-acquires, and emits one [`Estimate`] per
 //!   interval of a fixed grid on B's clock, deterministically.
@@ -58,7 +61,10 @@ mod track;
 #[cfg(test)]
 mod testgen;
 
-pub use acquire::{acquire, AcquireOutcome, AcquireParams, LinkTags, Lock, PeakFit};
+pub use acquire::{
+    acquire, acquire_pair, AcquireOutcome, AcquireParams, LinkTags, Lock, PairFit, PairOutcome,
+    PeakFit,
+};
 pub use coinc::{Direction, PeakLine};
 pub use error::{Channel, CorrelateError};
 pub use estimate::{

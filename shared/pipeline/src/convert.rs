@@ -129,7 +129,7 @@ mod tests {
             link_id: link,
             sim_time_ps: 16_075_000_000_000_000,
             range_m: 612_345.678_9,
-            range_rate_mps: -1234.567_890_123,
+            range_rate_mps: -1_234.567_890_123,
             nonreciprocity_ps: -3.25e-3,
             transmission_ab: 1.1e-4,
             transmission_ba: 1.3e-4,

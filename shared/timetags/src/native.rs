@@ -753,13 +753,10 @@ pub fn write(tags: &TimeTags) -> Result<Vec<u8>, WriteError> {
         .iter()
         .map(|(&c, t)| (c, t.as_slice(), 0))
         .collect();
-    loop {
-        let Some(k) = (0..cursors.len())
-            .filter(|&k| !cursors[k].1.is_empty())
-            .min_by_key(|&k| cursors[k].1[0])
-        else {
-            break;
-        };
+    while let Some(k) = (0..cursors.len())
+        .filter(|&k| !cursors[k].1.is_empty())
+        .min_by_key(|&k| cursors[k].1[0])
+    {
         let (channel, rest, seq) = cursors[k];
         let n = rest.len().min(WRITE_CHUNK_TAGS);
         let (times, rest) = rest.split_at(n);

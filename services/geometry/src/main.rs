@@ -2,21 +2,35 @@
 //! publishes the predicted link state (range, range rate, non-reciprocity, transmissions,
 //! kappas, visibility, predicted t_bin) at each step of sim time, `--lead-s` ahead of it, on the
 //! run's link-state service, so that the correlator always has the states it needs.
+//!
+//! It also answers request-response queries for a served link's state at any sim time
+//! (`skyclock/<run>/link-state-query`, [`LinkStateQuery`] -> [`LinkStateReply`]; `skyclock-ctl
+//! query` is a client), computed as the published states are, so a query at a step's time
+//! returns that step's state bit for bit. Request-response has no wake-up of its own: clients
+//! notify the event service of the same name after sending, and this service waits for it in a
+//! WaitSet while it paces.
 
+use std::cell::Cell;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::server::Server;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
-use skyclock_sky::{link_state, Constellation, LinkState};
+use iceoryx2::waitset::WaitSetRunResult;
+use skyclock_sky::{link_state, Constellation, LinkState, Scenario};
 use skyclock_wire::ports::{
-    create_node, message_publisher, open_message_service, open_wakeup_service, DiscardCounter,
+    create_node, message_publisher, open_message_service, open_query_service, open_wakeup_service,
+    query_server, DiscardCounter, Ipc,
 };
-use skyclock_wire::qos::{EventQos, PubSubQos};
-use skyclock_wire::{names, LinkId, LinkStateMsg, RunId};
+use skyclock_wire::qos::{EventQos, PubSubQos, RequestResponseQos};
+use skyclock_wire::{
+    names, LinkId, LinkStateMsg, LinkStateQuery, LinkStateReply, QueryStatus, RunId,
+};
 use skyclock_world::LinkSpec;
-use tracing::info;
+use tracing::{info, warn};
 
 /// Pacing of the publication.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -62,6 +76,66 @@ struct Args {
     /// that subscriber (counted), ms.
     #[arg(long, default_value_t = 1000)]
     backpressure_deadline_ms: u64,
+}
+
+/// What answers queries: the world and the served links.
+struct Ephemeris<'a> {
+    scenario: &'a Scenario,
+    constellation: &'a Constellation,
+    links: &'a [LinkSpec],
+    server: Server<Ipc, LinkStateQuery, (), LinkStateReply, ()>,
+    listener: Listener<Ipc>,
+    /// Queries answered (a Cell: the WaitSet holds the listener borrowed while this counts).
+    answered: Cell<u64>,
+}
+
+impl Ephemeris<'_> {
+    /// The reply to one query.
+    fn reply(&self, q: &LinkStateQuery) -> LinkStateReply {
+        let mut r = LinkStateReply::default();
+        let Some(l) = self.links.iter().find(|l| l.id == q.link_id) else {
+            r.status = QueryStatus::UnknownLink.code();
+            return r;
+        };
+        let t = q.sim_time_ps as f64 * 1e-12;
+        // The sky model evaluates any finite time; beyond a few years the orbit angles lose
+        // their precision, so such queries are refused.
+        if t > 1e9 {
+            r.status = QueryStatus::BadTime.code();
+            return r;
+        }
+        let st = link_state(self.scenario, self.constellation, &l.link, t);
+        r.state = state_msg(l.id, &st, self.scenario.link.nonreciprocity_correction);
+        r
+    }
+
+    /// Answers every query waiting.
+    fn serve(&self) -> Result<()> {
+        self.listener
+            .try_wait(|_| {})
+            .map_err(|e| anyhow::anyhow!("drain query listener: {e:?}"))?;
+        while let Some(req) = self
+            .server
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receive query: {e:?}"))?
+        {
+            let reply = self.reply(req.payload());
+            if let Err(e) = req.send_copy(reply) {
+                warn!("a query's reply could not be sent: {e:?}");
+            }
+            self.answered.set(self.answered.get() + 1);
+        }
+        Ok(())
+    }
+
+    /// Waits up to `timeout` while answering queries. Returns false on a termination request.
+    fn wait(&self, waitset: &WaitSet<Ipc>, timeout: Duration) -> Result<bool> {
+        let r = waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
+            .map_err(|e| anyhow::anyhow!("wait: {e:?}"))?;
+        self.serve()?;
+        Ok(!matches!(r, WaitSetRunResult::TerminationRequest))
+    }
 }
 
 fn main() {
@@ -127,10 +201,29 @@ fn run(args: Args) -> Result<()> {
         .notifier_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("create notifier: {e:?}"))?;
+    let q_name = names::link_state_query(&run_id)?;
+    let q_service = open_query_service(&node, &q_name, &RequestResponseQos::LINK_STATE_QUERY)?;
+    let eph = Ephemeris {
+        scenario: &scenario,
+        constellation: &constellation,
+        links: &links,
+        server: query_server(&q_service)?,
+        listener: open_wakeup_service(&node, &q_name, &EventQos::WAKEUP)?
+            .listener_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("create query listener: {e:?}"))?,
+        answered: Cell::new(0),
+    };
+    let waitset = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(|e| anyhow::anyhow!("create waitset: {e:?}"))?;
+    let _guard = waitset
+        .attach_notification(&eph.listener)
+        .map_err(|e| anyhow::anyhow!("attach query listener: {e:?}"))?;
     info!(
         run = %run_id,
         links = ?links.iter().map(|l| format!("{}={}", l.id, l.link.name())).collect::<Vec<_>>(),
-        step_s = step, lead_s = args.lead_s, "geometry ready"
+        step_s = step, lead_s = args.lead_s, "geometry ready (answering queries on {q_name})"
     );
 
     let mut said = false;
@@ -139,7 +232,7 @@ fn run(args: Args) -> Result<()> {
             info!("waiting for {} subscriber(s)", args.expect_subscribers);
             said = true;
         }
-        if node.wait(Duration::from_millis(10)).is_err() {
+        if !eph.wait(&waitset, Duration::from_millis(10))? {
             return Ok(());
         }
     }
@@ -160,7 +253,7 @@ fn run(args: Args) -> Result<()> {
             let due = Duration::from_secs_f64((t - args.at_s - args.lead_s).max(0.0));
             loop {
                 let wait = due.saturating_sub(started.elapsed());
-                if node.wait(wait.min(Duration::from_millis(100))).is_err() {
+                if !eph.wait(&waitset, wait.min(Duration::from_millis(100)))? {
                     stopped = true;
                     break 'steps;
                 }
@@ -168,9 +261,12 @@ fn run(args: Args) -> Result<()> {
                     break;
                 }
             }
-        } else if node.wait(Duration::ZERO).is_err() {
-            stopped = true;
-            break;
+        } else {
+            eph.serve()?;
+            if node.wait(Duration::ZERO).is_err() {
+                stopped = true;
+                break;
+            }
         }
         for l in &links {
             let st = link_state(&scenario, &constellation, &l.link, t);
@@ -190,9 +286,11 @@ fn run(args: Args) -> Result<()> {
     // Stay until stopped, or until the subscribers are gone: a publisher that leaves at once
     // could take undelivered states with it.
     if !stopped {
-        info!("all {sent} states published; serving until the subscribers leave or a signal");
+        info!(
+            "all {sent} states published; answering queries until the subscribers leave or a signal"
+        );
         while service.dynamic_config().number_of_subscribers() > 0 {
-            if node.wait(Duration::from_millis(100)).is_err() {
+            if !eph.wait(&waitset, Duration::from_millis(100))? {
                 break;
             }
         }
@@ -200,8 +298,10 @@ fn run(args: Args) -> Result<()> {
     info!(
         states = sent,
         discards = discards.get(),
-        "summary: {sent} link states published, {} discarded for slow or dead subscribers",
-        discards.get()
+        queries = eph.answered.get(),
+        "summary: {sent} link states published, {} discarded for slow or dead subscribers; {} queries answered",
+        discards.get(),
+        eph.answered.get()
     );
     Ok(())
 }

@@ -232,6 +232,50 @@ pub struct TruthMsg {
     pub nonreciprocity_ps: f64,
 }
 
+/// A request to the geometry service: the predicted state of `link_id` at `sim_time_ps`.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("skyclock.LinkStateQuery.v1")]
+#[repr(C)]
+pub struct LinkStateQuery {
+    /// The link.
+    pub link_id: LinkId,
+    /// The sim time, ps since the scenario epoch (true time).
+    pub sim_time_ps: u64,
+}
+
+code_enum!(
+    /// The outcome of a [`LinkStateQuery`], as carried in [`LinkStateReply::status`].
+    QueryStatus, "query status" {
+        /// `ok` (0): the state is in the reply.
+        Ok = 0, "ok";
+        /// `unknown_link` (1): the service does not serve that link.
+        UnknownLink = 1, "unknown_link";
+        /// `bad_time` (2): the time is outside what the scenario can evaluate.
+        BadTime = 2, "bad_time";
+    }
+);
+
+/// The geometry service's answer to a [`LinkStateQuery`]: the state, computed as the published
+/// ones are (bit for bit the same at the same time), when `status` is ok.
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("skyclock.LinkStateReply.v1")]
+#[repr(C)]
+pub struct LinkStateReply {
+    /// The state; all zero unless `status` is ok.
+    pub state: LinkStateMsg,
+    /// A [`QueryStatus`] code.
+    pub status: u8,
+    /// Explicit padding; always zero.
+    pub reserved_0: [u8; 7],
+}
+
+impl LinkStateReply {
+    /// The status, or an error for an unknown code.
+    pub fn status(&self) -> Result<QueryStatus, CodeError> {
+        QueryStatus::from_code(self.status)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -302,6 +346,8 @@ mod tests {
                 LinkStateMsg::type_name(),
                 SyncEstimateMsg::type_name(),
                 TruthMsg::type_name(),
+                LinkStateQuery::type_name(),
+                LinkStateReply::type_name(),
             ]
         };
         assert_eq!(
@@ -310,7 +356,9 @@ mod tests {
                 "skyclock.BatchHeader.v1",
                 "skyclock.LinkStateMsg.v1",
                 "skyclock.SyncEstimateMsg.v1",
-                "skyclock.TruthMsg.v1"
+                "skyclock.TruthMsg.v1",
+                "skyclock.LinkStateQuery.v1",
+                "skyclock.LinkStateReply.v1",
             ]
         );
     }

@@ -5,6 +5,7 @@
 //! |---|---|---|
 //! | timestamp batches | `skyclock/<run>/link/<link>/<party>/<channel>` | `[u64]` + [`BatchHeader`](crate::BatchHeader) |
 //! | predicted link states, all links | `skyclock/<run>/link-state` | [`LinkStateMsg`](crate::LinkStateMsg) |
+//! | link-state queries (request-response) | `skyclock/<run>/link-state-query` | [`LinkStateQuery`](crate::LinkStateQuery) -> [`LinkStateReply`](crate::LinkStateReply) |
 //! | sync estimates of one link | `skyclock/<run>/estimates/<link>` | [`SyncEstimateMsg`](crate::SyncEstimateMsg) |
 //! | emulator truth of one link | `skyclock/<run>/truth/<link>` | [`TruthMsg`](crate::TruthMsg) |
 //!
@@ -51,6 +52,16 @@ pub fn batch(
 pub fn link_state(run: &RunId) -> Result<String, NameError> {
     Ok(format!(
         "{PREFIX}/{}/link-state",
+        id_str("run id", run.as_str())?
+    ))
+}
+
+/// The name of the geometry service's request-response service of a run, which answers
+/// [`crate::LinkStateQuery`]s (its wake-up event service has the same name):
+/// `skyclock/<run>/link-state-query`.
+pub fn link_state_query(run: &RunId) -> Result<String, NameError> {
+    Ok(format!(
+        "{PREFIX}/{}/link-state-query",
         id_str("run id", run.as_str())?
     ))
 }
@@ -106,6 +117,10 @@ mod tests {
         );
         assert_eq!(link_state(&run()).unwrap(), "skyclock/r42/link-state");
         assert_eq!(
+            link_state_query(&run()).unwrap(),
+            "skyclock/r42/link-state-query"
+        );
+        assert_eq!(
             estimates(&run(), &link()).unwrap(),
             "skyclock/r42/estimates/gs0-sat12"
         );
@@ -126,6 +141,7 @@ mod tests {
                 }
             }
             names.push(link_state(&r).unwrap());
+            names.push(link_state_query(&r).unwrap());
             names.push(estimates(&r, &link()).unwrap());
             names.push(truth(&r, &link()).unwrap());
         }

@@ -17,9 +17,9 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
 use crate::error::PortError;
-use crate::msg::BatchHeader;
+use crate::msg::{BatchHeader, LinkStateQuery, LinkStateReply};
 use crate::names::service_name;
-use crate::qos::{EventQos, PubSubQos};
+use crate::qos::{EventQos, PubSubQos, RequestResponseQos};
 
 /// The service flavour of skyclock: inter-process, shared memory.
 pub type Ipc = ipc::Service;
@@ -246,6 +246,59 @@ pub fn wait_for_subscribers<'a>(
     }
 }
 
+/// The link-state query service: [`LinkStateQuery`] requests, [`LinkStateReply`] responses.
+pub type QueryService = iceoryx2::service::port_factory::request_response::PortFactory<
+    Ipc,
+    LinkStateQuery,
+    (),
+    LinkStateReply,
+    (),
+>;
+
+/// Opens, or creates, the request-response service `name` with `qos`.
+pub fn open_query_service(
+    node: &Node<Ipc>,
+    name: &str,
+    qos: &RequestResponseQos,
+) -> Result<QueryService, PortError> {
+    node.service_builder(&service_name(name)?)
+        .request_response::<LinkStateQuery, LinkStateReply>()
+        .enable_safe_overflow_for_requests(false)
+        .enable_safe_overflow_for_responses(false)
+        .max_servers(qos.max_servers)
+        .max_clients(qos.max_clients)
+        .max_active_requests_per_client(qos.max_active_requests_per_client)
+        .max_response_buffer_size(qos.max_response_buffer_size)
+        .max_nodes(qos.max_nodes)
+        .open_or_create()
+        .map_err(|e| PortError::iceoryx("open or create request-response service", name, e))
+}
+
+/// The server of a query service: a full client queue discards the reply (the client times
+/// out), so that no client can stall the server.
+pub fn query_server(
+    service: &QueryService,
+) -> Result<iceoryx2::port::server::Server<Ipc, LinkStateQuery, (), LinkStateReply, ()>, PortError>
+{
+    service
+        .server_builder()
+        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .create()
+        .map_err(|e| PortError::iceoryx("create query server", service.name().as_str(), e))
+}
+
+/// A client of a query service; a full server queue discards the request (it times out).
+pub fn query_client(
+    service: &QueryService,
+) -> Result<iceoryx2::port::client::Client<Ipc, LinkStateQuery, (), LinkStateReply, ()>, PortError>
+{
+    service
+        .client_builder()
+        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .create()
+        .map_err(|e| PortError::iceoryx("create query client", service.name().as_str(), e))
+}
+
 /// Removes the stale resources (in /dev/shm and the iceoryx2 root directory) of every dead
 /// node of this user, for example after a `kill -9`. Returns how many dead nodes were cleaned.
 pub fn remove_dead_nodes() -> Result<usize, PortError> {
@@ -396,6 +449,55 @@ mod tests {
         // Everything dropped: the last node removed the services, so no stale files remain.
         assert!(!exists(&name, MessagingPattern::PublishSubscribe));
         assert!(!exists(&name, MessagingPattern::Event));
+    }
+
+    #[test]
+    fn a_query_reaches_the_server_and_its_reply_comes_back() {
+        let _dog = Watchdog::arm("query round trip", WATCHDOG_LIMIT);
+        let run = unique_run();
+        let name = names::link_state_query(&run).unwrap();
+        let qos = RequestResponseQos::LINK_STATE_QUERY;
+        {
+            let node =
+                create_node(&format!("wire-test-{run}"), SignalHandlingMode::Disabled).unwrap();
+            let service = open_query_service(&node, &name, &qos).unwrap();
+            let server = query_server(&service).unwrap();
+            let client = query_client(&service).unwrap();
+            let link = LinkId::new("q1").unwrap();
+            let pending = client
+                .send_copy(LinkStateQuery {
+                    link_id: link,
+                    sim_time_ps: 77,
+                })
+                .unwrap();
+            let mut served = false;
+            for _ in 0..MAX_POLLS {
+                if let Some(req) = server.receive().unwrap() {
+                    assert_eq!(req.payload().sim_time_ps, 77);
+                    let mut reply = LinkStateReply::default();
+                    reply.state.link_id = req.payload().link_id;
+                    reply.state.sim_time_ps = req.payload().sim_time_ps;
+                    reply.state.range_m = 1234.5;
+                    req.send_copy(reply).unwrap();
+                    served = true;
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            assert!(served, "the request arrives within the poll bound");
+            let mut answer = None;
+            for _ in 0..MAX_POLLS {
+                if let Some(r) = pending.receive().unwrap() {
+                    answer = Some(*r.payload());
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            let answer = answer.expect("the reply arrives within the poll bound");
+            assert_eq!(answer.state.range_m, 1234.5);
+            assert_eq!(answer.status().unwrap(), crate::QueryStatus::Ok);
+        }
+        assert!(!exists(&name, MessagingPattern::RequestResponse));
     }
 
     #[test]

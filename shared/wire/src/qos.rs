@@ -204,6 +204,37 @@ impl PubSubQos {
     }
 }
 
+/// The QoS of the geometry service's request-response service ([`crate::LinkStateQuery`]).
+///
+/// Queries are rare (a correlator that starts late, an operator's `skyclock-ctl query`), so
+/// the queues are short. Overflow is off both ways, and both ports discard on a full queue
+/// instead of waiting: a dead or stalled client never holds up the geometry service, and a
+/// client whose request is discarded sees no reply and reports a timeout.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RequestResponseQos {
+    /// Servers the service admits (the geometry service, and one restarted one).
+    pub max_servers: usize,
+    /// Clients the service admits.
+    pub max_clients: usize,
+    /// Requests one client may have in flight.
+    pub max_active_requests_per_client: usize,
+    /// Responses a client's pending request can queue.
+    pub max_response_buffer_size: usize,
+    /// Nodes that may open the service.
+    pub max_nodes: usize,
+}
+
+impl RequestResponseQos {
+    /// The link-state query service.
+    pub const LINK_STATE_QUERY: RequestResponseQos = RequestResponseQos {
+        max_servers: 2,
+        max_clients: 8,
+        max_active_requests_per_client: 4,
+        max_response_buffer_size: 2,
+        max_nodes: MAX_NODES,
+    };
+}
+
 /// The QoS of an event service that accompanies a publish-subscribe service.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct EventQos {

@@ -37,6 +37,6 @@ pub use constellation::{Constellation, SatId, State, Station};
 pub use error::{ScenarioError, SkyError};
 pub use fom::{figures_of_merit, Figures};
 pub use link::{link_state, Link, LinkState};
-pub use scenario::Scenario;
+pub use scenario::{Scenario, REALISTIC_N_MIN};
 pub use trace::{DayAnalysis, InterOrbitReport, Mode, Progress};
 pub use window::{Holdover, WindowKind};

@@ -413,8 +413,8 @@ mod tests {
         // The uplink (60 cm beam into 10 cm) is the weaker direction.
         assert!(st.transmission_ab < st.transmission_ba);
         assert_eq!(st.eta(), st.eta_ab());
-        let formula = t_bin_s(10.0, st.range_rate_mps, 1e7, st.eta());
-        let floor = jitter_floor_s(350.0, 350.0, 10.0);
+        let formula = t_bin_s(s.link.n_min, st.range_rate_mps, 1e7, st.eta());
+        let floor = jitter_floor_s(350.0, 350.0, s.link.n_min);
         assert!((st.t_bin_s - (formula.powi(2) + floor.powi(2)).sqrt()).abs() < 1e-18);
     }
 }

@@ -292,14 +292,23 @@ impl TimeGrid {
 /// The names of the built-in scenarios.
 pub const BUILTIN_SCENARIOS: [&str; 3] = ["single-orbit", "master-clock", "realistic"];
 
+/// The realistic profile's N_min: the slope of the uncompensated smear `v T_acq / c` against
+/// `v / (c R eta)` in `skyclock nmin --jitter-ps 350 --eta 3e-3,1e-2,3e-2,1e-1 --v-mps
+/// 0,300,1000 --seeds 20`, 93 +- 3 (5 moving points; the count `R eta T_acq` over all 8
+/// detected points gives 82 +- 10). The paper's 10 assumes a jitter-free peak; with 350 ps per
+/// detector a 5-sigma lock in 90 % of trials needs about nine times as many pairs.
+/// docs/nmin.md has the run.
+pub const REALISTIC_N_MIN: f64 = 93.0;
+
 impl Scenario {
     /// A built-in scenario by name (see [`BUILTIN_SCENARIOS`]).
     ///
     /// - `single-orbit`: 1 orbit of 10 satellites over the prime meridian, paper profile.
     /// - `master-clock`: 5 orbits of 10, polar offset 0.25 deg, paper profile.
     /// - `realistic`: the master clock with the Khatri atmosphere (eta_zenith 0.5), a 350 ps
-    ///   (SPAD) jitter floor on every detector, exact light times and the non-reciprocity
-    ///   correction on.
+    ///   (SPAD) jitter floor on every detector, exact light times, the non-reciprocity
+    ///   correction on, and N_min = [`REALISTIC_N_MIN`], measured on emulated photons with
+    ///   skyclock's correlator at that jitter (docs/nmin.md).
     pub fn builtin(name: &str) -> Option<Scenario> {
         let mut s = Scenario::default();
         match name {
@@ -327,6 +336,7 @@ impl Scenario {
                 });
                 s.link.light_time = LightTime::Exact;
                 s.link.nonreciprocity_correction = true;
+                s.link.n_min = REALISTIC_N_MIN;
             }
             _ => return None,
         }

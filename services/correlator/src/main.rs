@@ -1,8 +1,9 @@
 //! `skyclock-correlator`: subscribes to both parties' four batch streams of each link and to
 //! the predicted link states, feeds them to the streaming correlator (through
-//! `skyclock_pipeline::feed`), publishes the sync estimates, writes them as CSV, and keeps
-//! latency histograms. It knows only timestamps and predicted numbers: it never opens a truth
-//! service, and does not depend on the emulator or the sky model.
+//! `skyclock_pipeline::feed`), publishes the sync estimates, writes them as CSV (and, at exit,
+//! as a figure of their residuals from the fitted clock model), and keeps latency histograms.
+//! It knows only timestamps and predicted numbers: it never opens a truth service, and does not
+//! depend on the emulator or the sky model.
 
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -22,8 +23,12 @@ use serde_json::{json, Value};
 use skyclock_correlate::{AcquireParams, AuxSample, CorrelatorParams};
 use skyclock_pipeline::convert::{estimate_msg, STREAMS};
 use skyclock_pipeline::feed::LinkFeed;
+use skyclock_pipeline::fit::weighted_line;
 use skyclock_pipeline::latency::{Latencies, Latency};
 use skyclock_pipeline::sequence::Arrival;
+use skyclock_plots::estimates::{
+    estimates_png, no_fit_png, ClockModel, Estimate, Estimates, State,
+};
 use skyclock_wire::clock::monotonic_ns;
 use skyclock_wire::ports::{
     batch_subscriber, create_node, message_publisher, message_subscriber, open_batch_service,
@@ -31,7 +36,7 @@ use skyclock_wire::ports::{
 };
 use skyclock_wire::qos::{EventQos, PubSubQos, BACKPRESSURE_DEADLINE};
 use skyclock_wire::{
-    names, BatchHeader, Channel, LinkId, LinkStateMsg, Party, RunId, SyncEstimateMsg,
+    names, BatchHeader, Channel, LinkId, LinkStateMsg, Party, RunId, SyncEstimateMsg, SyncStatus,
 };
 use tracing::{info, warn};
 
@@ -124,6 +129,8 @@ struct LinkResult {
     locked: u64,
     /// (interval, delta ps) of every locked estimate, for the stability analysis at exit.
     locked_series: Vec<(u64, f64)>,
+    /// Every estimate's time, status, delta and sigma, for the figure at exit.
+    timeline: Vec<Estimate>,
 }
 
 /// Messages the receiving thread may queue for the correlating thread before it blocks.
@@ -398,6 +405,7 @@ fn correlate(
                 estimates: 0,
                 locked: 0,
                 locked_series: Vec::new(),
+                timeline: Vec::new(),
             },
             publisher,
             notifier,
@@ -454,6 +462,7 @@ fn correlate(
     for mut l in links {
         l.csv.flush()?;
         write_stability(out_dir, &l.r, params.interval_ps as f64 / 1e12)?;
+        write_figure(out_dir, &l.r, params.interval_ps as f64 / 1e12);
         out.push(l.r);
     }
     Ok((out, lat))
@@ -483,6 +492,54 @@ fn write_stability(out_dir: &Path, r: &LinkResult, tau0_s: f64) -> Result<()> {
     Ok(())
 }
 
+/// Writes `estimates-<link>.png`: the locked estimates' residuals from the weighted offset and
+/// drift line through them (the clock model the data support), and sigma, over B's clock; a
+/// figure that says "no lock" when fewer than two estimates locked. A figure that cannot be
+/// written is logged, not fatal: the CSVs and the report matter more.
+fn write_figure(out_dir: &Path, r: &LinkResult, interval_s: f64) {
+    let path = out_dir.join(format!("estimates-{}.png", r.id));
+    let link = r.id.to_string();
+    let origin_s = r.timeline.first().map_or(0.0, |e| e.time_s);
+    let est = Estimates {
+        link: &link,
+        origin_s,
+        interval_s,
+        estimates: &r.timeline,
+    };
+    let locked: Vec<(f64, f64, f64)> = r
+        .timeline
+        .iter()
+        .filter(|e| e.state == State::Locked)
+        .map(|e| (e.time_s - origin_s, e.delta_ps, e.sigma_ps))
+        .collect();
+    let written = match weighted_line(&locked) {
+        Ok(fit) => estimates_png(
+            &path,
+            &est,
+            &ClockModel {
+                offset_ps: fit.intercept,
+                offset_sigma_ps: fit.intercept_sigma,
+                drift: fit.slope * 1e-12,
+                drift_sigma: fit.slope_sigma * 1e-12,
+                reduced_chi2: fit.reduced_chi2(),
+            },
+        ),
+        Err(e) => {
+            let headline = if locked.len() < 2 {
+                "no lock"
+            } else {
+                "no clock model"
+            };
+            warn!(link = %r.id, "{headline} ({e}): {} says so", path.display());
+            no_fit_png(&path, &est, headline, &e.to_string())
+        }
+    };
+    match written {
+        Ok(()) => info!(link = %r.id, "figure written to {}", path.display()),
+        Err(e) => warn!(link = %r.id, "{e}"),
+    }
+}
+
 /// Feeds one batch to its link and publishes the estimates it completes.
 fn feed_batch(
     l: &mut LinkRun,
@@ -497,11 +554,14 @@ fn feed_batch(
         warn!(link = %id, "a batch with a foreign header on {party}/{channel}; ignored");
         return Ok(());
     }
-    match l
-        .r
-        .feed
-        .push_batch(party, channel, h.epoch, h.sequence, tags)
-    {
+    match l.r.feed.push_batch(
+        party,
+        channel,
+        h.epoch,
+        h.sequence,
+        tags,
+        h.complete_to_ps(),
+    ) {
         Ok(Arrival::Gap(g)) => warn!(
             link = %id, party = %party, channel = %channel, epoch = g.epoch,
             "gap: batches {}..={} lost ({})", g.first, g.last, g.len()
@@ -525,6 +585,19 @@ fn feed_batch(
         lat.end_to_end
             .record(monotonic_ns().saturating_sub(h.publish_time_ns));
         write_estimate(&mut l.csv, &msg)?;
+        if let Ok(status) = msg.status() {
+            l.r.timeline.push(Estimate {
+                time_s: msg.reference_time_ps as f64 / 1e12,
+                state: match status {
+                    SyncStatus::Locked => State::Locked,
+                    SyncStatus::Searching => State::Searching,
+                    SyncStatus::Lost => State::Lost,
+                    SyncStatus::Failed => State::Failed,
+                },
+                delta_ps: msg.delta_ps,
+                sigma_ps: msg.sigma_ps,
+            });
+        }
         l.r.estimates += 1;
         if e.solution.is_some() {
             l.r.locked += 1;

@@ -5,19 +5,23 @@
 //! - `check`: lists a run's services and nodes that still exist; exits 1 if any do.
 //! - `summary`: joins the correlator's JSON report with the truth CSV that B's source wrote,
 //!   prints the truth next to the estimate and the latency percentiles, and writes the joined
-//!   JSON. It reads files only; it is the reporting side, which may know the truth.
+//!   JSON; with `--plot-dir`, also each link's estimate error against the truth over the run
+//!   as `error-<link>.png`. It reads files only; it is the reporting side, which may know the
+//!   truth.
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use serde_json::{json, Value};
+use skyclock_plots::estimates::{Estimate, State};
+use skyclock_plots::truth_error::{error_png, Errors};
 use skyclock_wire::names::{self, service_name};
 use skyclock_wire::ports::{remove_dead_nodes, Ipc};
-use skyclock_wire::{Channel, LinkId, Party, RunId};
+use skyclock_wire::{Channel, LinkId, Party, RunId, SyncStatus};
 
 /// The launch script's helper: cleanup, leftover checks and the run summary.
 #[derive(Debug, Parser)]
@@ -58,6 +62,15 @@ struct SummaryArgs {
     /// Where to write the joined JSON (the report plus delta_true_ps per link). Default: none.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Also write `error-<link>.png` here for every link with a truth: each locked estimate's
+    /// error against the truth (interpolated at its reference time) in ps, with its 1 and 3
+    /// sigma bands, over the run. Default: no figures.
+    #[arg(long)]
+    plot_dir: Option<PathBuf>,
+    /// Where the correlator's `estimates-<link>.csv` files are (its --out-dir), for
+    /// --plot-dir. Default: the report's directory.
+    #[arg(long)]
+    estimates_dir: Option<PathBuf>,
 }
 
 fn main() -> Result<()> {
@@ -159,6 +172,128 @@ fn read_truth(path: &str) -> Result<BTreeMap<u64, f64>> {
     Ok(out)
 }
 
+/// One row of a correlator's `estimates-<link>.csv`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct EstimateRow {
+    interval: u64,
+    reference_time_ps: u64,
+    status: SyncStatus,
+    delta_ps: f64,
+    sigma_ps: f64,
+}
+
+/// The rows of an estimates CSV (`text`, read from `path`), by the header's column names.
+fn parse_estimates(path: &Path, text: &str) -> Result<Vec<EstimateRow>> {
+    let p = path.display();
+    let mut lines = text.lines().enumerate();
+    let header: Vec<&str> = lines
+        .next()
+        .with_context(|| format!("{p}: empty"))?
+        .1
+        .split(',')
+        .collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .with_context(|| format!("{p}:1: no column {name}"))
+    };
+    let (ci, ct, cs, cd, cg) = (
+        col("interval")?,
+        col("reference_time_ps")?,
+        col("status")?,
+        col("delta_ps")?,
+        col("sigma_ps")?,
+    );
+    let mut rows = Vec::new();
+    for (i, line) in lines {
+        let f: Vec<&str> = line.split(',').collect();
+        let field = |c: usize, name: &str| {
+            f.get(c)
+                .copied()
+                .with_context(|| format!("{p}:{}: no {name}", i + 1))
+        };
+        let num = |c: usize, name: &str| -> Result<f64> {
+            field(c, name)?
+                .parse()
+                .with_context(|| format!("{p}:{}: {name}", i + 1))
+        };
+        let int = |c: usize, name: &str| -> Result<u64> {
+            field(c, name)?
+                .parse()
+                .with_context(|| format!("{p}:{}: {name}", i + 1))
+        };
+        rows.push(EstimateRow {
+            interval: int(ci, "interval")?,
+            reference_time_ps: int(ct, "reference_time_ps")?,
+            status: field(cs, "status")?
+                .parse()
+                .with_context(|| format!("{p}:{}: status", i + 1))?,
+            delta_ps: num(cd, "delta_ps")?,
+            sigma_ps: num(cg, "sigma_ps")?,
+        });
+    }
+    Ok(rows)
+}
+
+/// The grid interval of `rows`, s: the smallest step of reference time per interval index
+/// between consecutive rows; 0 with fewer than two rows on distinct intervals.
+fn grid_interval_s(rows: &[EstimateRow]) -> f64 {
+    rows.windows(2)
+        .filter(|w| {
+            w[1].interval > w[0].interval && w[1].reference_time_ps > w[0].reference_time_ps
+        })
+        .map(|w| {
+            (w[1].reference_time_ps - w[0].reference_time_ps) as f64
+                / (w[1].interval - w[0].interval) as f64
+                / 1e12
+        })
+        .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.min(v))))
+        .unwrap_or(0.0)
+}
+
+/// Writes `error-<link>.png` into `plot_dir` from the link's estimates CSV in `estimates_dir`
+/// and its truth; returns the figure's path and how many locked estimates lie within 3 sigma
+/// of the truth, of how many.
+fn error_figure(
+    link: &str,
+    estimates_dir: &Path,
+    plot_dir: &Path,
+    truth: &BTreeMap<u64, f64>,
+) -> Result<(PathBuf, (usize, usize))> {
+    let csv = estimates_dir.join(format!("estimates-{link}.csv"));
+    let text = std::fs::read_to_string(&csv).with_context(|| format!("read {}", csv.display()))?;
+    let rows = parse_estimates(&csv, &text)?;
+    let estimates: Vec<Estimate> = rows
+        .iter()
+        .map(|r| Estimate {
+            time_s: r.reference_time_ps as f64 / 1e12,
+            state: match r.status {
+                SyncStatus::Locked => State::Locked,
+                SyncStatus::Searching => State::Searching,
+                SyncStatus::Lost => State::Lost,
+                SyncStatus::Failed => State::Failed,
+            },
+            delta_ps: r.delta_ps,
+            sigma_ps: r.sigma_ps,
+        })
+        .collect();
+    let truth_ps: Vec<f64> = rows
+        .iter()
+        .map(|r| truth_at(truth, r.reference_time_ps).unwrap_or(f64::NAN))
+        .collect();
+    let errs = Errors {
+        link,
+        origin_s: estimates.first().map_or(0.0, |e| e.time_s),
+        interval_s: grid_interval_s(&rows),
+        estimates: &estimates,
+        truth_ps: &truth_ps,
+    };
+    let png = plot_dir.join(format!("error-{link}.png"));
+    error_png(&png, &errs)?;
+    Ok((png, errs.within(3.0)))
+}
+
 /// The truth at `t`, interpolated linearly between the nearest samples (clamped at the ends).
 fn truth_at(truth: &BTreeMap<u64, f64>, t: u64) -> Option<f64> {
     let lo = truth.range(..=t).next_back();
@@ -249,10 +384,49 @@ fn summary(a: &SummaryArgs) -> Result<()> {
             p["count"]
         );
     }
+    if let Some(dir) = &a.plot_dir {
+        plot_errors(a, dir, &report, &truths)?;
+    }
     if let Some(out) = &a.out {
         std::fs::write(out, serde_json::to_string_pretty(&report)? + "\n")
             .with_context(|| format!("write {}", out.display()))?;
         println!("report: {}", out.display());
+    }
+    Ok(())
+}
+
+/// Writes the error figure of every link of `report` that has a truth into `dir`, and prints
+/// where each went with its share within 3 sigma. A link whose figure cannot be made is
+/// reported on stderr and skipped: the summary above stands without it.
+fn plot_errors(
+    a: &SummaryArgs,
+    dir: &Path,
+    report: &Value,
+    truths: &BTreeMap<String, BTreeMap<u64, f64>>,
+) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("create {}", dir.display()))?;
+    let estimates_dir = match &a.estimates_dir {
+        Some(d) => d.clone(),
+        None => a
+            .report
+            .parent()
+            .map_or_else(|| PathBuf::from("."), Path::to_path_buf),
+    };
+    let links = report["links"].as_array().map_or(&[][..], Vec::as_slice);
+    for name in links.iter().filter_map(|l| l["link"].as_str()) {
+        let Some(truth) = truths.get(name) else {
+            eprintln!("{name}: no truth given, so no error figure");
+            continue;
+        };
+        match error_figure(name, &estimates_dir, dir, truth) {
+            Ok((png, (inside, n))) if n > 0 => println!(
+                "figure: {} ({inside} of {n} locked estimates, {:.1} %, within 3 sigma)",
+                png.display(),
+                100.0 * inside as f64 / n as f64
+            ),
+            Ok((png, _)) => println!("figure: {} (no locked estimate)", png.display()),
+            Err(e) => eprintln!("{name}: no error figure: {e:#}"),
+        }
     }
     Ok(())
 }
@@ -269,5 +443,24 @@ mod tests {
         assert_eq!(truth_at(&t, 50), Some(1.0));
         assert_eq!(truth_at(&t, 250), Some(3.0));
         assert_eq!(truth_at(&BTreeMap::new(), 1), None);
+    }
+
+    #[test]
+    fn estimate_rows_are_read_by_column_name_and_give_the_grid_interval() {
+        let text = "\
+interval,reference_time_ps,status,reason,delta_ps,sigma_ps
+3,16075450000000000,searching,acquiring,NaN,NaN
+4,16075550000000000,locked,none,9022804.5,12.3
+6,16075750000000000,lost,significance_dropped,NaN,NaN
+";
+        let rows = parse_estimates(Path::new("e.csv"), text).unwrap();
+        assert_eq!(rows.len(), 3);
+        assert_eq!(rows[1].status, SyncStatus::Locked);
+        assert_eq!((rows[1].delta_ps, rows[1].sigma_ps), (9022804.5, 12.3));
+        assert!(rows[0].delta_ps.is_nan());
+        assert!((grid_interval_s(&rows) - 0.1).abs() < 1e-12);
+        let bad = "interval,reference_time_ps,status,delta_ps,sigma_ps\n1,2,sleeping,0,1\n";
+        let e = parse_estimates(Path::new("e.csv"), bad).unwrap_err();
+        assert!(format!("{e:#}").contains("e.csv:2: status"), "{e:#}");
     }
 }

@@ -185,8 +185,8 @@ impl PartyFile {
                 ("segment".to_owned(), self.segment.to_string()),
                 (
                     "note".to_owned(),
-                    "one timestamp chunk per received batch; end_ps is the last tag + 1 ps \
-                     (batches do not carry their end edge)"
+                    "one timestamp chunk per received batch, with its sequence number and its \
+                     end edge (end_ps)"
                         .to_owned(),
                 ),
             ]
@@ -259,7 +259,9 @@ impl PartyFile {
                 seq_first: h.sequence,
                 seq_last: h.sequence,
             },
-            end_ps: tags.last().map_or(0, |&l| l.saturating_add(1)),
+            // The batch's declared end edge; a producer that declares none completes its stream
+            // to its last tag + 1 (empty: 0, declares nothing).
+            end_ps: h.complete_to_ps().unwrap_or(0),
             times_ps: tags,
         };
         let head = native::timestamp_chunk_header(&chunk)

@@ -96,7 +96,7 @@ struct Args {
     #[arg(long, default_value_t = 200)]
     backpressure_deadline_ms: u64,
     /// CSV of every batch published: link, party, epoch, sequence, channel, count, first_ps,
-    /// last_ps, publish_time_ns, discards. Default: none.
+    /// last_ps, end_ps, publish_time_ns, discards. Default: none.
     #[arg(long)]
     publish_log: Option<PathBuf>,
     /// The pacing delay (actual minus scheduled publish time) as an HdrHistogram
@@ -151,6 +151,8 @@ struct Input {
 struct Event {
     /// The batch's end edge on its party's clock (before any offset), ps: the schedule key.
     end_ps: u64,
+    /// The end edge the batch declares on the wire (before any offset; 0: none), ps.
+    declared_end_ps: u64,
     input: usize,
     channel: Channel,
     what: Source,
@@ -352,7 +354,7 @@ fn schedule(
                 let Some(slot) = inp.channels.iter().position(|&ch| ch == c.channel) else {
                     continue;
                 };
-                let end = if c.count > 0 {
+                let end = if c.end_ps > 0 {
                     c.end_ps
                 } else {
                     last_end[slot]
@@ -360,6 +362,7 @@ fn schedule(
                 last_end[slot] = end;
                 events.push(Event {
                     end_ps: end,
+                    declared_end_ps: c.end_ps,
                     input: k,
                     channel: if slot == 0 {
                         Channel::Local
@@ -399,6 +402,7 @@ fn schedule(
                     let hi = lo + times[lo..].partition_point(|&t| t < end);
                     events.push(Event {
                         end_ps: end,
+                        declared_end_ps: end,
                         input: k,
                         channel: if slot == 0 {
                             Channel::Local
@@ -593,7 +597,7 @@ fn run(args: Args) -> Result<()> {
                 BufWriter::new(File::create(p).with_context(|| format!("create {}", p.display()))?);
             writeln!(
                 w,
-                "link,party,epoch,sequence,channel,count,first_ps,last_ps,publish_time_ns,discards"
+                "link,party,epoch,sequence,channel,count,first_ps,last_ps,end_ps,publish_time_ns,discards"
             )?;
             Some(w)
         }
@@ -675,6 +679,10 @@ fn run(args: Args) -> Result<()> {
             } else {
                 tags
             };
+            let end_ps = match e.declared_end_ps {
+                0 => 0,
+                end => shifted(&[end], inp.offset_ps, &inp.path)?[0],
+            };
             let p = &mut ports[pi];
             let header = BatchHeader {
                 run_id,
@@ -683,6 +691,7 @@ fn run(args: Args) -> Result<()> {
                 sequence,
                 first_ps: tags.first().copied().unwrap_or(0),
                 last_ps: tags.last().copied().unwrap_or(0),
+                end_ps,
                 count: tags.len() as u64,
                 publish_time_ns: 0,
                 party: p.party.code(),
@@ -707,7 +716,7 @@ fn run(args: Args) -> Result<()> {
             if let Some(w) = &mut log {
                 writeln!(
                     w,
-                    "{},{},{},{},{},{},{},{},{},{lost}",
+                    "{},{},{},{},{},{},{},{},{},{},{lost}",
                     p.link,
                     p.party,
                     sent.epoch,
@@ -716,6 +725,7 @@ fn run(args: Args) -> Result<()> {
                     sent.count,
                     sent.first_ps,
                     sent.last_ps,
+                    sent.end_ps,
                     sent.publish_time_ns
                 )?;
                 w.flush()?;

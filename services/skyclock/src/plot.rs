@@ -2,18 +2,18 @@
 //! world maps, after the figures of arXiv:2311.11155.
 //!
 //! Plain data in, PNG file out: nothing here knows about the sky model. Text is set in DejaVu
-//! Sans from the `dejavu` crate, registered with plotters' `ab_glyph` font table, because CI
+//! Sans, registered by `skyclock_plots::fonts` (shared with the services' figures), because CI
 //! machines have no system fonts.
 
 use std::path::Path;
-use std::sync::OnceLock;
 
-use anyhow::{anyhow, ensure, Context, Result};
+use anyhow::{ensure, Context, Result};
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
-use plotters::style::{register_font, FontStyle};
+use skyclock_plots::fonts::{bold, font};
+pub(crate) use skyclock_plots::fonts::{ensure_fonts, FONT};
 
 /// One line of a sync trace.
 pub struct Series {
@@ -64,10 +64,6 @@ pub struct ShadowMap {
     /// Display name of each group, indexed by group; missing names show as "group N".
     pub group_names: Vec<String>,
 }
-
-/// Family name under which DejaVu Sans is registered: plotters' default `FontFamily::SansSerif`,
-/// so that axis labels and tick labels find it too.
-pub(crate) const FONT: &str = "sans-serif";
 
 /// Pixel size of a sync-trace figure.
 const TRACE_SIZE: (u32, u32) = (1400, 600);
@@ -158,17 +154,6 @@ pub fn shadow_png(path: &Path, map: &ShadowMap) -> Result<()> {
     Ok(())
 }
 
-/// Registers DejaVu Sans (regular and bold) once per process.
-pub(crate) fn ensure_fonts() -> Result<()> {
-    static REGISTERED: OnceLock<bool> = OnceLock::new();
-    let ok = *REGISTERED.get_or_init(|| {
-        register_font(FONT, FontStyle::Normal, dejavu::sans::regular()).is_ok()
-            && register_font(FONT, FontStyle::Bold, dejavu::sans::bold()).is_ok()
-    });
-    ok.then_some(())
-        .ok_or_else(|| anyhow!("the bundled DejaVu Sans font could not be parsed"))
-}
-
 /// Colour of group or series `i`: the fixed palette, then hues a golden angle apart at one
 /// saturation and lightness, which never come out grey, black or white.
 fn palette(i: usize) -> RGBColor {
@@ -184,16 +169,6 @@ fn shade(base: RGBColor, t: f64) -> RGBColor {
     let w = SHADE_MIN + (1.0 - SHADE_MIN) * t.clamp(0.0, 1.0);
     let blend = |c: u8| (255.0 - (255.0 - f64::from(c)) * w).round() as u8;
     RGBColor(blend(base.0), blend(base.1), blend(base.2))
-}
-
-/// Text style in DejaVu Sans at `size` pixels.
-fn font(size: u32) -> TextStyle<'static> {
-    TextStyle::from((FONT, size).into_font())
-}
-
-/// Bold text style in DejaVu Sans at `size` pixels.
-fn bold(size: u32) -> TextStyle<'static> {
-    TextStyle::from((FONT, size, FontStyle::Bold).into_font())
 }
 
 /// Anchor for text that starts at its position and is centred on it vertically.

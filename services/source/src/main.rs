@@ -24,7 +24,7 @@ use skyclock_wire::ports::{
     DiscardCounter, Ipc,
 };
 use skyclock_wire::qos::{EventQos, PubSubQos};
-use skyclock_wire::{names, BatchHeader, Channel, LinkId, Party, RunId, TruthMsg};
+use skyclock_wire::{names, split_span, BatchHeader, Channel, LinkId, Party, RunId, TruthMsg};
 use skyclock_world::plan::{Plan, PlanParams};
 use tracing::{info, warn};
 
@@ -108,7 +108,7 @@ struct Args {
     #[arg(long, default_value_t = 200)]
     backpressure_deadline_ms: u64,
     /// CSV of every batch published: epoch, sequence, channel, count, first_ps, last_ps,
-    /// publish_time_ns, discards (subscribers that did not get it). Default: none.
+    /// end_ps, publish_time_ns, discards (subscribers that did not get it). Default: none.
     #[arg(long)]
     publish_log: Option<PathBuf>,
     /// B only: CSV of the truth at each grid centre (b_time_ps, delta_ps, t_ab_ps, t_ba_ps,
@@ -227,7 +227,7 @@ fn run(args: Args) -> Result<()> {
                 BufWriter::new(File::create(p).with_context(|| format!("create {}", p.display()))?);
             writeln!(
                 w,
-                "epoch,sequence,channel,count,first_ps,last_ps,publish_time_ns,discards"
+                "epoch,sequence,channel,count,first_ps,last_ps,end_ps,publish_time_ns,discards"
             )?;
             Some(w)
         }
@@ -294,12 +294,8 @@ fn run(args: Args) -> Result<()> {
                 Channel::Local => &batch.local_ps,
                 Channel::Remote => &batch.remote_ps,
             };
-            let max = PubSubQos::BATCH.max_slice_len;
-            let mut chunks: Vec<&[u64]> = tags.chunks(max).collect();
-            if chunks.is_empty() {
-                chunks.push(&[]);
-            }
-            for chunk in chunks {
+            // Batches longer than the wire's largest slice go as several, each with its end.
+            for (chunk, chunk_end_ps) in split_span(tags, end, PubSubQos::BATCH.max_slice_len) {
                 let before = discards.get();
                 let header = BatchHeader {
                     run_id,
@@ -308,6 +304,7 @@ fn run(args: Args) -> Result<()> {
                     sequence: s.sequence,
                     first_ps: chunk.first().copied().unwrap_or(0),
                     last_ps: chunk.last().copied().unwrap_or(0),
+                    end_ps: chunk_end_ps,
                     count: chunk.len() as u64,
                     publish_time_ns: 0,
                     party: party.code(),
@@ -328,8 +325,13 @@ fn run(args: Args) -> Result<()> {
                 if let Some(w) = &mut log {
                     writeln!(
                         w,
-                        "{epoch},{},{},{},{},{},{publish_time_ns},{lost}",
-                        s.sequence, s.channel, header.count, header.first_ps, header.last_ps
+                        "{epoch},{},{},{},{},{},{},{publish_time_ns},{lost}",
+                        s.sequence,
+                        s.channel,
+                        header.count,
+                        header.first_ps,
+                        header.last_ps,
+                        header.end_ps
                     )?;
                     // Flushed per batch: the log is the ground truth of loss, also after a
                     // `kill -9`.

@@ -5,13 +5,17 @@
 //! interleaving of the streams never changes an estimate. What this module adds:
 //!
 //! - **Completeness from the headers.** A batch holds the tags of a fixed span of its party's
-//!   clock, and the next batch starts after it, so once a batch with last tag `l` has arrived
-//!   every tag of its channel before `l + 1` has been delivered. (An empty batch declares
-//!   nothing; the next non-empty one does.)
+//!   clock and declares its end edge (`BatchHeader::end_ps`): once it has arrived, every tag of
+//!   its channel before that edge has been delivered, so even an empty batch (a remote detector
+//!   that sees nothing) moves the stream on, and an interval with no remote photons is still
+//!   computed, and fails with its reason. A producer that declares no edge completes up to its
+//!   last tag + 1 ps.
 //! - **A grid that depends on the stream contents only.** Interval edges are multiples of the
-//!   interval on B's clock: the grid origin is the first multiple at or after the first B tag
-//!   the feed sees. A correlator that joins a live stream lands on the same grid as one that saw
-//!   it from the start. A's batches that arrive before any B batch wait in the feed.
+//!   interval on B's clock: the grid origin is the first multiple at or after the first tag of
+//!   B's local stream (always dense: the party's own photons) the feed sees, whichever stream
+//!   happened to arrive first. A correlator that joins a live stream lands on the same grid as
+//!   one that saw it from the start. Batches of the other streams that arrive before it wait in
+//!   the feed.
 //! - **Restarts.** A new epoch on any stream (its producer restarted) resets the link: a fresh
 //!   correlator on a fresh grid that re-acquires. A batch that the correlator rejects (tags out
 //!   of order, which a sane producer never sends) resets it too, and is reported.
@@ -51,14 +55,18 @@ pub enum FeedError {
     Params(CorrelateError),
 }
 
+/// A batch waiting for the grid: party, channel, epoch, tags, and the time it completes its
+/// stream to.
+type Pending = (Party, Channel, u64, Vec<u64>, Option<u64>);
+
 /// One link's streams, grid and correlator.
 #[derive(Debug)]
 pub struct LinkFeed {
     params: CorrelatorParams,
     corr: Option<Correlator>,
     streams: [StreamSeq; 4],
-    /// A's batches waiting for the grid, with their epochs.
-    pending: VecDeque<(Party, Channel, u64, Vec<u64>)>,
+    /// Batches waiting for the grid: party, channel, epoch, tags, complete-to.
+    pending: VecDeque<Pending>,
     /// The epoch of each stream whose data the current correlator holds.
     corr_epochs: [Option<u64>; 4],
     states: VecDeque<AuxSample>,
@@ -88,7 +96,9 @@ impl LinkFeed {
     }
 
     /// Accounts for and feeds one batch: `tags_ps` sorted, of `party`'s `channel`, with the
-    /// header's `epoch` and `sequence`.
+    /// header's `epoch` and `sequence`, completing its stream up to `complete_to_ps`
+    /// (`BatchHeader::complete_to_ps`: the end edge, or the last tag + 1; `None` for an empty
+    /// batch that declares nothing).
     pub fn push_batch(
         &mut self,
         party: Party,
@@ -96,6 +106,7 @@ impl LinkFeed {
         epoch: u64,
         sequence: u64,
         tags_ps: &[u64],
+        complete_to_ps: Option<u64>,
     ) -> Result<Arrival, FeedError> {
         let i = stream_index(party, channel);
         let arrival = self.streams[i].observe(epoch, sequence);
@@ -108,25 +119,31 @@ impl LinkFeed {
             if self.corr_epochs[i] == Some(previous) {
                 self.reset();
             }
-            self.pending.retain(|&(_, _, e, _)| e != previous);
+            self.pending.retain(|&(_, _, e, _, _)| e != previous);
         }
         self.tags_in += tags_ps.len() as u64;
-        if tags_ps.is_empty() {
+        let complete_to_ps = match (complete_to_ps, tags_ps.last()) {
+            (Some(c), _) => Some(c),
+            (None, Some(&last)) => Some(last + 1),
+            (None, None) => None,
+        };
+        if complete_to_ps.is_none() {
             return Ok(arrival);
         }
         if self.corr.is_none() {
-            if party == Party::A {
+            let fixes_grid = (party, channel) == (Party::B, Channel::Local) && !tags_ps.is_empty();
+            if !fixes_grid {
                 if self.pending.len() == MAX_PENDING_BATCHES {
                     self.pending.pop_front();
                     self.dropped_pending += 1;
                 }
                 self.pending
-                    .push_back((party, channel, epoch, tags_ps.to_vec()));
+                    .push_back((party, channel, epoch, tags_ps.to_vec(), complete_to_ps));
                 return Ok(arrival);
             }
             self.start(tags_ps[0])?;
         }
-        self.push_into(party, channel, epoch, tags_ps)?;
+        self.push_into(party, channel, epoch, tags_ps, complete_to_ps)?;
         Ok(arrival)
     }
 
@@ -212,8 +229,8 @@ impl LinkFeed {
             let _ = corr.push_aux(*s);
         }
         self.corr = Some(corr);
-        while let Some((p, c, e, tags)) = self.pending.pop_front() {
-            self.push_into(p, c, e, &tags)?;
+        while let Some((p, c, e, tags, complete)) = self.pending.pop_front() {
+            self.push_into(p, c, e, &tags, complete)?;
         }
         Ok(())
     }
@@ -224,6 +241,7 @@ impl LinkFeed {
         channel: Channel,
         epoch: u64,
         tags: &[u64],
+        complete_to_ps: Option<u64>,
     ) -> Result<(), FeedError> {
         let Some(corr) = &mut self.corr else {
             return Ok(());
@@ -234,10 +252,10 @@ impl LinkFeed {
         } else {
             0
         };
-        let Some(&last) = tags.last() else {
+        let Some(complete) = complete_to_ps else {
             return Ok(());
         };
-        match corr.push(core_channel(party, channel), &tags[from..], last + 1) {
+        match corr.push(core_channel(party, channel), &tags[from..], complete) {
             Ok(()) => {
                 self.corr_epochs[stream_index(party, channel)] = Some(epoch);
                 Ok(())
@@ -298,7 +316,8 @@ mod tests {
         }
     }
 
-    /// Cuts a channel into batches at fixed multiples of `batch` ps.
+    /// Cuts a channel into batches at fixed multiples of `batch` ps (the empty spans left out:
+    /// such a producer declares completeness by its last tag).
     fn cut(tags: &[u64], batch: u64) -> Vec<Vec<u64>> {
         let mut out: Vec<Vec<u64>> = Vec::new();
         let mut edge = None;
@@ -311,6 +330,26 @@ mod tests {
             out.last_mut().unwrap().push(t);
         }
         out
+    }
+
+    /// Cuts a channel into every batch `[k batch, (k + 1) batch)` from `from_ps` to `to_ps`,
+    /// empty ones included, each with its end edge, as a source does.
+    fn cut_with_ends(tags: &[u64], batch: u64, from_ps: u64, to_ps: u64) -> Vec<(Vec<u64>, u64)> {
+        (from_ps / batch..to_ps.div_ceil(batch))
+            .map(|k| {
+                let (lo, hi) = (k * batch, (k + 1) * batch);
+                let part = tags
+                    .iter()
+                    .copied()
+                    .filter(|&t| lo <= t && t < hi)
+                    .collect();
+                (part, hi)
+            })
+            .collect()
+    }
+
+    fn feed_all(feed: &mut LinkFeed, p: Party, c: Channel, k: usize, b: &[u64]) {
+        feed.push_batch(p, c, 1, k as u64, b, None).unwrap();
     }
 
     /// Feeds the link, stream by stream in the order `order` gives (round-robin over the
@@ -329,7 +368,7 @@ mod tests {
             for &i in order {
                 if let Some(b) = cuts[i].get(next[i]) {
                     let (p, c) = crate::convert::STREAMS[i];
-                    feed.push_batch(p, c, 1, next[i] as u64, b).unwrap();
+                    feed_all(feed, p, c, next[i], b);
                     next[i] += 1;
                     any = true;
                     while let Some(e) = feed.poll() {
@@ -365,6 +404,63 @@ mod tests {
     }
 
     #[test]
+    fn declared_end_edges_give_the_same_estimates_and_the_grid_follows_b_local() {
+        let chans = link(5_000_000_000_000);
+        let mut f1 = LinkFeed::new(params()).unwrap();
+        let e1 = run(&mut f1, &chans, BATCH, &[0, 1, 2, 3]);
+        // Every batch with its end edge, B's remote stream first: its first tag comes before
+        // B's local one, but the grid is B local's.
+        let (from, to) = (4_900_000_000_000, 8_200_000_000_000);
+        let cuts: Vec<_> = chans
+            .iter()
+            .map(|c| cut_with_ends(c, BATCH, from, to))
+            .collect();
+        let mut f2 = LinkFeed::new(params()).unwrap();
+        let mut e2 = Vec::new();
+        let batches = cuts.iter().map(Vec::len).min().unwrap_or(0);
+        for k in 0..batches {
+            for i in [3usize, 1, 0, 2] {
+                let (p, c) = crate::convert::STREAMS[i];
+                let (b, end) = &cuts[i].get(k).expect("every stream has the same batches");
+                f2.push_batch(p, c, 1, k as u64, b, Some(*end)).unwrap();
+                while let Some(e) = f2.poll() {
+                    e2.push(e);
+                }
+            }
+        }
+        assert_eq!(f1.grid_origin_ps(), f2.grid_origin_ps());
+        assert_eq!(e1, e2[..e1.len()]);
+    }
+
+    #[test]
+    fn a_silent_remote_detector_still_completes_intervals_that_fail_with_a_reason() {
+        // Only the local detectors see photons; the remote ones are empty but declare their
+        // ends, as a source on an invisible link does.
+        let chans = link(5_000_000_000_000);
+        let (from, to) = (4_900_000_000_000, 8_200_000_000_000);
+        let mut feed = LinkFeed::new(params()).unwrap();
+        let mut out = Vec::new();
+        let locals = [0, 2].map(|i| cut_with_ends(&chans[i], BATCH, from, to));
+        for k in 0..locals[0].len() {
+            for (local, i) in locals.iter().zip([0usize, 2]) {
+                let (p, c) = crate::convert::STREAMS[i];
+                let (b, end) = &local[k];
+                feed.push_batch(p, c, 1, k as u64, b, Some(*end)).unwrap();
+                let (p, c) = crate::convert::STREAMS[i + 1];
+                feed.push_batch(p, c, 1, k as u64, &[], Some(*end)).unwrap();
+                while let Some(e) = feed.poll() {
+                    out.push(e);
+                }
+            }
+        }
+        assert!(out.len() >= 25, "{} estimates", out.len());
+        assert!(out.iter().all(|e| e.status != Status::Locked));
+        assert!(out
+            .iter()
+            .any(|e| e.status == Status::Failed && e.reason.is_some()));
+    }
+
+    #[test]
     fn a_new_epoch_resets_the_link_and_it_reacquires() {
         let chans = link(5_000_000_000_000);
         let mut feed = LinkFeed::new(params()).unwrap();
@@ -377,7 +473,7 @@ mod tests {
             for (i, cut) in cuts.iter().enumerate() {
                 if let Some(b) = cut.get(k) {
                     let (p, c) = crate::convert::STREAMS[i];
-                    feed.push_batch(p, c, 2, k as u64, b).unwrap();
+                    feed.push_batch(p, c, 2, k as u64, b, None).unwrap();
                     while let Some(e) = feed.poll() {
                         out.push(e);
                     }
@@ -407,7 +503,7 @@ mod tests {
                 }
                 if let Some(b) = cut.get(k) {
                     let (p, c) = crate::convert::STREAMS[i];
-                    feed.push_batch(p, c, 1, k as u64, b).unwrap();
+                    feed_all(&mut feed, p, c, k, b);
                     while let Some(e) = feed.poll() {
                         out.push(e);
                     }
@@ -426,10 +522,10 @@ mod tests {
         let mut feed = LinkFeed::new(params()).unwrap();
         // On the grid: the origin is the first tag itself.
         let t = 200_000_000_000;
-        feed.push_batch(Party::B, Channel::Local, 1, 0, &[t, t + 20])
+        feed.push_batch(Party::B, Channel::Local, 1, 0, &[t, t + 20], None)
             .unwrap();
         assert_eq!(feed.grid_origin_ps(), Some(t));
-        let err = feed.push_batch(Party::B, Channel::Local, 1, 1, &[t + 30, t + 25]);
+        let err = feed.push_batch(Party::B, Channel::Local, 1, 1, &[t + 30, t + 25], None);
         assert!(matches!(err, Err(FeedError::Rejected { .. })));
         assert_eq!((feed.rejected(), feed.resets()), (1, 1));
         assert_eq!(feed.grid_origin_ps(), None);

@@ -10,6 +10,7 @@
 //! - [`latency`]: the latency histograms, their percentile summaries and `.hgrm` text.
 //! - [`convert`]: estimates to wire messages.
 //! - [`stability`]: ADEV and TDEV of the estimates.
+//! - [`fit`]: the weighted offset-and-drift line through the estimates.
 //!
 //! Like the correlation core, it must never depend on the sky model or the photon emulator:
 //! the correlator knows only timestamps and predicted numbers.
@@ -28,6 +29,7 @@
 
 pub mod convert;
 pub mod feed;
+pub mod fit;
 pub mod latency;
 pub mod sequence;
 pub mod stability;

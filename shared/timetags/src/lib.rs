@@ -10,7 +10,8 @@
 //! - [`ptu`]: PicoQuant unified TTTR files in T2 mode;
 //! - [`csv`]: `channel,timestamp_ps` text lines;
 //! - [`native`]: skyclock's own recording format, with CRC32 chunks, stream sequence ranges,
-//!   gaps and the run's predicted link states.
+//!   gaps and the run's predicted link states;
+//! - [`fuzz`]: one entry point per reader that asserts its invariants, for fuzzers.
 //!
 //! Every reader returns a [`TimeTags`]: detection times in picoseconds, grouped per channel and
 //! sorted, with the header metadata and the counts of non-detection records. Readers never
@@ -38,6 +39,7 @@ pub mod a1;
 pub mod csv;
 mod error;
 mod format;
+pub mod fuzz;
 pub mod native;
 pub mod ptu;
 

@@ -517,6 +517,10 @@ pub struct Recording<'a> {
     pub chunks: Vec<ChunkInfo>,
     /// Per channel, the indices into `chunks` of its timestamp chunks, in file (and time) order.
     by_channel: BTreeMap<u8, Vec<usize>>,
+    /// Per channel, the indices of its non-empty timestamp chunks, whose last times never
+    /// decrease: what `seek` binary-searches. An empty chunk has no last time, so it cannot
+    /// sit in that search.
+    seekable: BTreeMap<u8, Vec<usize>>,
     /// What recovery dropped at the end, if anything.
     pub tail: Option<Tail>,
 }
@@ -535,6 +539,7 @@ impl<'a> Recording<'a> {
             entries,
             chunks: Vec::new(),
             by_channel: BTreeMap::new(),
+            seekable: BTreeMap::new(),
             tail: None,
         };
         let mut at = header_len;
@@ -585,6 +590,12 @@ impl<'a> Recording<'a> {
                     .entry(info.channel)
                     .or_default()
                     .push(rec.chunks.len());
+                if info.count > 0 {
+                    rec.seekable
+                        .entry(info.channel)
+                        .or_default()
+                        .push(rec.chunks.len());
+                }
             }
             rec.chunks.push(info);
             at = next;
@@ -610,11 +621,8 @@ impl<'a> Recording<'a> {
     /// last time is at or after `time_ps` (the chunk that holds the first tag at or after it),
     /// or `None` when every tag of the channel is earlier.
     pub fn seek(&self, channel: u8, time_ps: u64) -> Option<usize> {
-        let list = self.by_channel.get(&channel)?;
-        let k = list.partition_point(|&i| {
-            let c = &self.chunks[i];
-            c.count == 0 || c.last_ps < time_ps
-        });
+        let list = self.seekable.get(&channel)?;
+        let k = list.partition_point(|&i| self.chunks[i].last_ps < time_ps);
         list.get(k).copied()
     }
 
@@ -1126,6 +1134,32 @@ mod tests {
         assert_eq!(first(60), Some(40));
         assert_eq!(first(61), None);
         assert_eq!(rec.seek(9, 0), None);
+    }
+
+    /// `seek` binary-searched every timestamp chunk of the channel and took an empty one as
+    /// "before the time": with an empty chunk between two full ones the predicate was not
+    /// monotone, and the search could skip the chunk that holds the time (found by the fuzz
+    /// harness).
+    #[test]
+    fn seek_is_not_misled_by_an_empty_chunk_between_full_ones() {
+        let mut out = Vec::new();
+        encode_header(&Header::default(), &mut out).unwrap();
+        for (times, end_ps) in [(&[10u64, 20][..], 21), (&[], 25), (&[30, 40], 41)] {
+            let chunk = TimestampChunk {
+                channel: 0,
+                span: StreamSpan::default(),
+                end_ps,
+                times_ps: times,
+            };
+            encode_timestamps(&chunk, &mut out).unwrap();
+        }
+        let rec = Recording::open(&out, Recovery::Strict).unwrap();
+        assert_eq!(rec.seek(0, 5), Some(0));
+        assert_eq!(rec.seek(0, 20), Some(0));
+        assert_eq!(rec.seek(0, 21), Some(2));
+        assert_eq!(rec.seek(0, 41), None);
+        // The empty chunk is still one of the channel's chunks.
+        assert_eq!(rec.timestamp_chunks(0).count(), 3);
     }
 
     #[test]

@@ -87,6 +87,8 @@ const SPECIAL_BIT: u32 = 1 << 31;
 const OVERFLOW_CHANNEL: u8 = 63;
 /// A resolution within this fraction of a whole number of ps is taken as that number.
 const WHOLE_PS_TOLERANCE: f64 = 1e-6;
+/// 2^64, exactly representable as f64; every f64 below it fits a u64.
+const TWO_POW_64: f64 = 18_446_744_073_709_551_616.0;
 
 #[derive(Clone, Copy)]
 enum Layout {
@@ -123,7 +125,9 @@ impl Resolution {
             return None;
         }
         let whole = ps.round();
-        if whole >= 1.0 && (ps - whole).abs() <= WHOLE_PS_TOLERANCE * whole {
+        // A unit of 2^64 ps or more would saturate the cast to u64; as f64 it reports the
+        // overflow of every time but 0.
+        if (1.0..TWO_POW_64).contains(&whole) && (ps - whole).abs() <= WHOLE_PS_TOLERANCE * whole {
             Some(Self::WholePs(whole as u64))
         } else {
             Some(Self::Ps(ps))
@@ -135,8 +139,7 @@ impl Resolution {
             Self::WholePs(res) => units.checked_mul(res),
             Self::Ps(res) => {
                 let ps = (units as f64 * res).round();
-                // 2^64 is exactly representable; everything below it fits a u64.
-                (ps < 18_446_744_073_709_551_616.0).then_some(ps as u64)
+                (ps < TWO_POW_64).then_some(ps as u64)
             }
         }
     }
@@ -757,6 +760,23 @@ mod tests {
                 channel: 16
             })
         );
+    }
+
+    /// A unit of 2^64 ps or more (here 10^10 s) was cast to u64 as whole ps, which saturates:
+    /// one unit then read as 2^64 - 1 ps instead of failing as a time beyond 2^64 ps.
+    #[test]
+    fn unit_beyond_2_pow_64_ps_overflows_instead_of_saturating() {
+        let data = file(record_type::GENERIC_T2, 1e10, &[], &[0, 1]);
+        assert_eq!(
+            read(&data),
+            Err(ReadError::CounterOverflow {
+                offset: HEADER_END + 4
+            })
+        );
+        // Just below 2^64 ps a unit is still whole and exact.
+        let seconds = 1.8e7;
+        let tags = read(&file(record_type::GENERIC_T2, seconds, &[], &[1])).unwrap();
+        assert_eq!(tags.channels[&0], vec![18_000_000_000_000_000_000]);
     }
 
     #[test]

@@ -17,7 +17,7 @@ use crate::ids::{code_enum, Channel, LinkId, Party, RunId};
 /// Loss accounting: within one `epoch`, `sequence` counts up by one per published batch from 0;
 /// a jump is a gap of the batches in between. A producer that restarts picks a new epoch.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("skyclock.BatchHeader.v1")]
+#[type_name("skyclock.BatchHeader.v2")]
 #[repr(C)]
 pub struct BatchHeader {
     /// The run this batch belongs to.
@@ -33,6 +33,11 @@ pub struct BatchHeader {
     pub first_ps: u64,
     /// The last (largest) timestamp of the payload, ps; 0 when `count` is 0.
     pub last_ps: u64,
+    /// The batch's end edge, ps on the party's clock: once this batch is delivered, every
+    /// timestamp of the channel before `end_ps` has been (a source cuts batches at fixed edges,
+    /// so an empty batch still moves the stream on). Above `last_ps` when `count` > 0; 0 when
+    /// the producer does not know it, and completeness then follows `last_ps + 1`.
+    pub end_ps: u64,
     /// The number of timestamps in the payload (equal to the slice length).
     pub count: u64,
     /// When the batch was sent, ns on the host's `CLOCK_MONOTONIC` (comparable across
@@ -47,6 +52,18 @@ pub struct BatchHeader {
 }
 
 impl BatchHeader {
+    /// The time up to which (exclusive) this batch completes its stream, ps: `end_ps` when
+    /// declared, else `last_ps + 1` for a non-empty batch; `None` for an empty batch that
+    /// declares nothing.
+    pub fn complete_to_ps(&self) -> Option<u64> {
+        match (self.end_ps, self.count) {
+            (0, 0) => None,
+            (0, _) => Some(self.last_ps.saturating_add(1)),
+            (e, 0) => Some(e),
+            (e, _) => Some(e.max(self.last_ps.saturating_add(1))),
+        }
+    }
+
     /// The party, or an error for an unknown code.
     pub fn party(&self) -> Result<Party, CodeError> {
         Party::from_code(self.party)
@@ -232,6 +249,39 @@ pub struct TruthMsg {
     pub nonreciprocity_ps: f64,
 }
 
+/// Cuts one span of a channel, `times_ps` (sorted) ending at `end_ps`, into batches of at
+/// most `max_len` timestamps, each with its end edge: a batch ends where the next one's first
+/// timestamp begins, and the last one at `end_ps`. A cut never splits equal timestamps, so
+/// every batch's end lies above its last timestamp (a run of more than `max_len` equal
+/// timestamps, which no detector produces, is split anyway and then ends at its last + 1).
+/// An empty span is one empty batch.
+pub fn split_span(times_ps: &[u64], end_ps: u64, max_len: usize) -> Vec<(&[u64], u64)> {
+    let max_len = max_len.max(1);
+    let mut out = Vec::with_capacity(times_ps.len() / max_len + 1);
+    let mut rest = times_ps;
+    while rest.len() > max_len {
+        let mut cut = max_len;
+        // Back off to the start of the run of values equal to the first one left over.
+        let first_next = rest[cut];
+        while cut > 0 && rest[cut - 1] == first_next {
+            cut -= 1;
+        }
+        if cut == 0 {
+            cut = max_len;
+        }
+        let (head, tail) = rest.split_at(cut);
+        let end = if tail[0] > head[head.len() - 1] {
+            tail[0]
+        } else {
+            head[head.len() - 1] + 1
+        };
+        out.push((head, end));
+        rest = tail;
+    }
+    out.push((rest, end_ps));
+    out
+}
+
 /// A request to the geometry service: the predicted state of `link_id` at `sim_time_ps`.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[type_name("skyclock.LinkStateQuery.v1")]
@@ -327,13 +377,41 @@ mod tests {
     #[test]
     fn layouts_have_no_implicit_padding() {
         // Sum of the field sizes equals the struct size: no hidden, uninitialised bytes.
-        assert_eq!(core::mem::size_of::<BatchHeader>(), 32 + 32 + 6 * 8 + 8);
+        assert_eq!(core::mem::size_of::<BatchHeader>(), 32 + 32 + 7 * 8 + 8);
         assert_eq!(core::mem::size_of::<LinkStateMsg>(), 32 + 8 + 10 * 8 + 8);
         assert_eq!(
             core::mem::size_of::<SyncEstimateMsg>(),
             32 + 2 * 8 + 11 * 8 + 8
         );
         assert_eq!(core::mem::size_of::<TruthMsg>(), 32 + 6 * 8);
+    }
+
+    #[test]
+    fn spans_split_between_distinct_times_with_their_ends() {
+        let t = [1u64, 2, 3, 3, 3, 4, 9];
+        let cuts = split_span(&t, 10, 3);
+        let lens: Vec<usize> = cuts.iter().map(|(c, _)| c.len()).collect();
+        assert_eq!(lens, vec![2, 3, 2]);
+        assert_eq!(cuts.iter().map(|c| c.1).collect::<Vec<_>>(), vec![3, 4, 10]);
+        for (c, end) in &cuts {
+            assert!(c.iter().all(|x| x < end));
+        }
+        assert_eq!(split_span(&[], 5, 3), vec![(&[][..], 5)]);
+        assert_eq!(split_span(&t, 10, 100), vec![(&t[..], 10)]);
+    }
+
+    #[test]
+    fn completeness_follows_the_end_edge_or_the_last_tag() {
+        let h = |count, last_ps, end_ps| BatchHeader {
+            count,
+            last_ps,
+            end_ps,
+            ..BatchHeader::default()
+        };
+        assert_eq!(h(0, 0, 0).complete_to_ps(), None);
+        assert_eq!(h(0, 0, 500).complete_to_ps(), Some(500));
+        assert_eq!(h(3, 40, 0).complete_to_ps(), Some(41));
+        assert_eq!(h(3, 40, 500).complete_to_ps(), Some(500));
     }
 
     #[test]
@@ -353,7 +431,7 @@ mod tests {
         assert_eq!(
             names,
             [
-                "skyclock.BatchHeader.v1",
+                "skyclock.BatchHeader.v2",
                 "skyclock.LinkStateMsg.v1",
                 "skyclock.SyncEstimateMsg.v1",
                 "skyclock.TruthMsg.v1",

@@ -410,6 +410,7 @@ mod tests {
                 sequence: 5,
                 first_ps: ts(0),
                 last_ps: ts(N - 1),
+                end_ps: ts(N - 1) + 1,
                 count: N as u64,
                 publish_time_ns: 123,
                 party: Party::B.code(),

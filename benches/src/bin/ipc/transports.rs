@@ -232,6 +232,7 @@ pub fn iox_produce(run: &RunId, p: &Pacing, waitset: bool) -> Result<()> {
                 sequence: seq,
                 first_ps: timestamp(seq, 0),
                 last_ps: timestamp(seq, p.size - 1),
+                end_ps: timestamp(seq, p.size - 1) + 1,
                 count: p.size as u64,
                 publish_time_ns: 0,
                 party: Party::A.code(),

@@ -109,9 +109,24 @@ fn the_geometry_service_answers_link_state_queries() {
     let unknown = ask(LinkId::new("nope").unwrap(), s0.sim_time_ps);
     assert_eq!(unknown.status().unwrap(), QueryStatus::UnknownLink);
 
+    // The operator's client, `skyclock-ctl query`, gets the same state.
+    let at_s = (s1.sim_time_ps as f64 * 1e-12).to_string();
+    let (out, ok) = run.ctl(&[
+        "query", "--run-id", &run.id, "--link", link, "--at-s", &at_s, "--format", "json",
+    ]);
+    assert!(ok, "{out}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["sim_time_ps"], s1.sim_time_ps);
+    assert_eq!(v["range_m"].as_f64().unwrap(), s1.range_m);
+    assert_eq!(v["range_rate_mps"].as_f64().unwrap(), s1.range_rate_mps);
+    let (out, ok) = run.ctl(&[
+        "query", "--run-id", &run.id, "--link", "nope", "--at-s", &at_s,
+    ]);
+    assert!(!ok, "an unknown link is an error: {out}");
+
     // The subscriber leaves, and so does the service.
     drop(states_sub);
     run.wait_ok(g);
     let log = std::fs::read_to_string(run.dir.join("geometry.log")).unwrap();
-    assert!(log.contains("5 queries answered"), "{log}");
+    assert!(log.contains("7 queries answered"), "{log}");
 }

@@ -8,6 +8,8 @@
 //!   JSON; with `--plot-dir`, also each link's estimate error against the truth over the run
 //!   as `error-<link>.png`. It reads files only; it is the reporting side, which may know the
 //!   truth.
+//! - `query`: asks a running geometry service for a link's predicted state at a sim time
+//!   (request-response), and prints it with units, or as JSON.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -39,6 +41,27 @@ enum Command {
     Check(RunArgs),
     /// Join the correlator's report with the truth, print it, and write the joined JSON.
     Summary(SummaryArgs),
+    /// Ask the run's geometry service for a link's predicted state at a sim time.
+    Query(QueryArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct QueryArgs {
+    /// The run id of the geometry service.
+    #[arg(long)]
+    run_id: String,
+    /// The link id (as the geometry service's --link ID=...).
+    #[arg(long)]
+    link: String,
+    /// The sim time, s after the scenario epoch (true time, not a node's clock).
+    #[arg(long)]
+    at_s: f64,
+    /// How long to wait for the reply, ms.
+    #[arg(long, default_value_t = 2000)]
+    timeout_ms: u64,
+    /// `text` (fields with units) or `json`.
+    #[arg(long, default_value = "text")]
+    format: String,
 }
 
 #[derive(Debug, clap::Args)]
@@ -91,7 +114,116 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Summary(a) => summary(&a),
+        Command::Query(a) => query(&a),
     }
+}
+
+/// One request-response round trip to the geometry service.
+fn query(a: &QueryArgs) -> Result<()> {
+    use skyclock_wire::ports::{
+        create_node, open_query_service, open_wakeup_service, query_client,
+    };
+    use skyclock_wire::qos::{EventQos, RequestResponseQos};
+    use skyclock_wire::{LinkStateQuery, QueryStatus};
+    if !(a.at_s >= 0.0 && a.at_s < 1.8e7) {
+        bail!("--at-s {}: expected a sim time from 0 to 1.8e7 s", a.at_s);
+    }
+    if a.format != "text" && a.format != "json" {
+        bail!("--format {:?}: expected text or json", a.format);
+    }
+    let run = RunId::new(&a.run_id).context("--run-id")?;
+    let link = LinkId::new(&a.link).context("--link")?;
+    let node = create_node(
+        &format!("skyclock-ctl-query-{run}"),
+        SignalHandlingMode::HandleTerminationRequests,
+    )?;
+    let name = names::link_state_query(&run)?;
+    let service = open_query_service(&node, &name, &RequestResponseQos::LINK_STATE_QUERY)?;
+    if service.dynamic_config().number_of_servers() == 0 {
+        bail!("no geometry service answers queries in run {run} ({name} has no server)");
+    }
+    let client = query_client(&service)?;
+    let notifier = open_wakeup_service(&node, &name, &EventQos::WAKEUP)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("create notifier: {e:?}"))?;
+    let sim_time_ps = (a.at_s * 1e12).round() as u64;
+    let pending = client
+        .send_copy(LinkStateQuery {
+            link_id: link,
+            sim_time_ps,
+        })
+        .map_err(|e| anyhow::anyhow!("send query: {e:?}"))?;
+    notifier
+        .notify()
+        .map_err(|e| anyhow::anyhow!("notify: {e:?}"))?;
+    let deadline = std::time::Instant::now() + std::time::Duration::from_millis(a.timeout_ms);
+    let reply = loop {
+        if let Some(r) = pending
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receive reply: {e:?}"))?
+        {
+            break *r.payload();
+        }
+        if std::time::Instant::now() >= deadline {
+            bail!(
+                "no reply from the geometry service of run {run} within {} ms",
+                a.timeout_ms
+            );
+        }
+        if node.wait(std::time::Duration::from_millis(1)).is_err() {
+            bail!("interrupted");
+        }
+    };
+    let status = reply
+        .status()
+        .map_err(|e| anyhow::anyhow!("reply status: {e}"))?;
+    if status != QueryStatus::Ok {
+        bail!(
+            "the geometry service of run {run} answered {status} for link {link} at {} s",
+            a.at_s
+        );
+    }
+    let m = reply.state;
+    let t_bin = m.t_bin();
+    if a.format == "json" {
+        let v = json!({
+            "link": link.to_string(),
+            "sim_time_ps": m.sim_time_ps,
+            "range_m": m.range_m,
+            "range_rate_mps": m.range_rate_mps,
+            "nonreciprocity_ps": m.nonreciprocity_ps,
+            "transmission_ab": m.transmission_ab,
+            "transmission_ba": m.transmission_ba,
+            "kappa_a_local": m.kappa_a_local,
+            "kappa_a_remote": m.kappa_a_remote,
+            "kappa_b_local": m.kappa_b_local,
+            "kappa_b_remote": m.kappa_b_remote,
+            "t_bin_ps": t_bin,
+            "visible": m.is_visible(),
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!(
+            "link {link} at t = {} s (sim time)",
+            m.sim_time_ps as f64 * 1e-12
+        );
+        println!("  visible            {}", m.is_visible());
+        println!("  range              {:.3} m", m.range_m);
+        println!("  range rate         {:.3} m/s", m.range_rate_mps);
+        println!("  non-reciprocity    {:.3} ps", m.nonreciprocity_ps);
+        println!("  transmission A->B  {:.4e}", m.transmission_ab);
+        println!("  transmission B->A  {:.4e}", m.transmission_ba);
+        println!(
+            "  kappas             A local {}, A remote {}, B local {}, B remote {}",
+            m.kappa_a_local, m.kappa_a_remote, m.kappa_b_local, m.kappa_b_remote
+        );
+        match t_bin {
+            Some(t) => println!("  predicted t_bin    {t:.1} ps"),
+            None => println!("  predicted t_bin    none (no precision reachable)"),
+        }
+    }
+    Ok(())
 }
 
 fn report_leftovers(left: &[String]) {

@@ -521,6 +521,9 @@ const FINAL_REFITS: u32 = 4;
 const LIST_NARROWING: f64 = 16.0;
 
 type Failure = (Reason, f64);
+fn dbg() -> bool {
+    std::env::var_os("ACQ_DEBUG").is_some()
+}
 
 /// Coarse result: a line whose offset is known to about a bin, and the bin.
 struct Coarse {
@@ -596,6 +599,9 @@ fn coarse(
             break;
         }
         let max_lag_bins = range / bin + 1;
+        if dbg() {
+            eprintln!("DBG {dir:?} level {level} tw {tw} bin {bin} log2 {log2} hyps {hyps} a_count {a_count} density {density:e}");
+        }
         // The window sits mid-span, so that A's widened window is filled with data and the
         // correlation's background is flat over the searched lags.
         let w0 = span.0 + (span_len - tw) / 2;
@@ -649,6 +655,19 @@ fn coarse(
                     } else {
                         others.push(st);
                     }
+                }
+            }
+            if dbg() {
+                if let Some((st, r)) = best {
+                    eprintln!(
+                        "DBG   best sig {:.2} lag {} off {} r {r:e} runner {:.2} b_win {} a_win {}",
+                        st.significance,
+                        st.lag_bins,
+                        (st.lag_bins as f64 + 1.0) * bin as f64,
+                        st.runner_up,
+                        b_win.len(),
+                        a_win.len()
+                    );
                 }
             }
             match best {
@@ -806,8 +825,20 @@ fn acquire_direction(
         }
         step_bin = (step_bin / LIST_NARROWING).max(p.list_min_bin_ps);
     }
+    if dbg() {
+        eprintln!(
+            "DBG stage2 line {line:?} half {half} points {}",
+            points.len()
+        );
+    }
     let mut fit = trimmed_fit(&points, half, FIT_BAND_SIGMAS, min_band, 6, true)
         .ok_or((Reason::TooFewEvents, c.significance))?;
+    if dbg() {
+        eprintln!(
+            "DBG fit0 n {} rms {} slope {:e}",
+            fit.n, fit.rms_ps, fit.slope
+        );
+    }
     let mut curve = apply_fit(&Curve::straight(line), &fit);
     // Stage 3: grow the window to the whole span. The band covers the current fit's
     // uncertainty at the new window's edges, including a curvature the fit left out; the fit
@@ -837,6 +868,14 @@ fn acquire_direction(
         fit = trimmed_fit(&points, band, FIT_BAND_SIGMAS, min_band, 4, true)
             .ok_or((Reason::TooFewEvents, c.significance))?;
         curve = apply_fit(&curve, &fit);
+        if dbg() {
+            eprintln!(
+                "DBG stage3 window {window:?} band {band} points {} n {} rms {} curve {curve:?}",
+                points.len(),
+                fit.n,
+                fit.rms_ps
+            );
+        }
     }
     if fit.rms_ps > p.max_peak_rms_ps {
         return Err((Reason::ResolutionOutOfRange, c.significance));

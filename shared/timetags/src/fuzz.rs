@@ -103,8 +103,8 @@ fn check_a1(data: &[u8], variant: a1_format::Variant) -> Result<TimeTags, ReadEr
 }
 
 /// The PTU T2 reader. Round trips: with a 1 ps unit, which holds every u64 time, channels and
-/// syncs come back exactly; with a coarse unit ([`PTU_COARSE_PS`]) every time comes back
-/// rounded to the nearest unit, halves up, or the writer refuses a time the unit cannot reach.
+/// syncs come back exactly; with a coarse unit (250 ps) every time comes back rounded to the
+/// nearest unit, halves up, or the writer refuses a time the unit cannot reach.
 pub fn ptu(data: &[u8]) {
     let tags = match ptu_format::read(data) {
         Ok(tags) => tags,

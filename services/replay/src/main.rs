@@ -513,6 +513,11 @@ fn run(args: Args) -> Result<()> {
         args.speed
     );
 
+    // Pacing sleeps end within the timer slack; Linux's default 50 us would dominate the
+    // pacing delay.
+    // SAFETY: prctl(PR_SET_TIMERSLACK) takes an integer argument and changes only this
+    // thread's timer slack; a failure leaves the default, which is harmless.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) };
     let node = create_node(
         &format!("skyclock-replay-{run_id}"),
         SignalHandlingMode::HandleTerminationRequests,
@@ -640,6 +645,8 @@ fn run(args: Args) -> Result<()> {
                     Duration::from_secs_f64((e.end_ps.saturating_sub(base_ps)) as f64 * 1e-12 / f)
                 }
             };
+            // Sleep until the scheduled time; the process's timer slack is 1 ns (set at the
+            // start), so a sleep overshoots by the wake-up latency only, not the default 50 us.
             loop {
                 let wait = scheduled.saturating_sub(started.elapsed());
                 if node.wait(wait.min(Duration::from_millis(100))).is_err() {

@@ -188,6 +188,24 @@ fn a_recorded_run_replays_to_the_same_estimates_bit_for_bit() {
         fast, live,
         "the replay at --speed max gives the live estimates"
     );
+    // Two passes: the second is a restarted producer (a new epoch), so the correlator resets,
+    // re-acquires on the same grid, and gives the live estimates once more.
+    let twice = replay_with(
+        "hill",
+        link,
+        &files,
+        &["--speed", "max", "--loops", "2"],
+        &[],
+    );
+    let rows_live: Vec<&str> = live.lines().skip(1).collect();
+    let rows_twice: Vec<&str> = twice.lines().skip(1).collect();
+    assert_eq!(
+        rows_twice.len(),
+        2 * rows_live.len(),
+        "two passes of estimates"
+    );
+    assert_eq!(rows_twice[..rows_live.len()], rows_live[..]);
+    assert_eq!(rows_twice[rows_live.len()..], rows_live[..]);
 }
 
 #[test]

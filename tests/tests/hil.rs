@@ -45,6 +45,31 @@ fn live_source(run: &Run, l: &LinkArgs, party: &str, deadline_ms: &str) -> Vec<S
     a
 }
 
+/// Starts a live run of `l` with a recorder into `rec_dir`: recorder, correlator (into `out`),
+/// geometry and both sources, which wait for both subscribers and discard for a subscriber
+/// after `deadline_ms`. Returns [recorder, correlator, geometry, source a, source b].
+fn start_recorded(
+    run: &mut Run,
+    l: &LinkArgs,
+    out: &Path,
+    rec_dir: &Path,
+    recorder_extra: &[&str],
+    deadline_ms: &str,
+) -> [usize; 5] {
+    std::fs::create_dir_all(out).unwrap();
+    let rec_args = recorder_args(run, &l.link, rec_dir, recorder_extra);
+    let rec = run.spawn("recorder", "skyclock-recorder", &rec_args);
+    let c = run.spawn("correlator", "skyclock-correlator", &l.correlator(run, out));
+    let mut geo = l.geometry(run);
+    set_arg(&mut geo, "--expect-subscribers", "2");
+    let g = run.spawn("geometry", "skyclock-geometry", &geo);
+    let a_args = live_source(run, l, "a", deadline_ms);
+    let a = run.spawn("source-a", "skyclock-source", &a_args);
+    let b_args = live_source(run, l, "b", deadline_ms);
+    let b = run.spawn("source-b", "skyclock-source", &b_args);
+    [rec, c, g, a, b]
+}
+
 /// Replays `files` into a fresh correlator of a fresh run; returns the estimates CSV text.
 fn replay(tag: &str, link: &str, files: &[String], speed: &str) -> String {
     replay_with(tag, link, files, &["--speed", speed], &[])
@@ -107,30 +132,8 @@ fn a_recorded_run_replays_to_the_same_estimates_bit_for_bit() {
     let mut run = Run::new("hil", &[link], DEADLINE);
     let out = run.dir.join("live");
     let rec_dir = run.dir.join("rec");
-    std::fs::create_dir_all(&out).unwrap();
-    let rec = run.spawn(
-        "recorder",
-        "skyclock-recorder",
-        &recorder_args(&run, link, &rec_dir, &["--fsync", "chunk"]),
-    );
-    let c = run.spawn(
-        "correlator",
-        "skyclock-correlator",
-        &l.correlator(&run, &out),
-    );
-    let mut geo = l.geometry(&run);
-    set_arg(&mut geo, "--expect-subscribers", "2");
-    let g = run.spawn("geometry", "skyclock-geometry", &geo);
-    let a = run.spawn(
-        "source-a",
-        "skyclock-source",
-        &live_source(&run, &l, "a", "20000"),
-    );
-    let b = run.spawn(
-        "source-b",
-        "skyclock-source",
-        &live_source(&run, &l, "b", "20000"),
-    );
+    let [rec, c, g, a, b] =
+        start_recorded(&mut run, &l, &out, &rec_dir, &["--fsync", "chunk"], "20000");
     for i in [a, b, c, rec, g] {
         run.wait_ok(i);
     }
@@ -219,31 +222,8 @@ fn a_recording_killed_mid_run_reads_up_to_its_last_complete_chunk() {
     let mut run = Run::new("kil", &[link], DEADLINE);
     let out = run.dir.join("live");
     let rec_dir = run.dir.join("rec");
-    std::fs::create_dir_all(&out).unwrap();
-    let rec = run.spawn(
-        "recorder",
-        "skyclock-recorder",
-        &recorder_args(&run, link, &rec_dir, &[]),
-    );
-    let c = run.spawn(
-        "correlator",
-        "skyclock-correlator",
-        &l.correlator(&run, &out),
-    );
-    let mut geo = l.geometry(&run);
-    set_arg(&mut geo, "--expect-subscribers", "2");
-    let g = run.spawn("geometry", "skyclock-geometry", &geo);
     // A short deadline: once the recorder is dead, the sources go on after discarding for it.
-    let a = run.spawn(
-        "source-a",
-        "skyclock-source",
-        &live_source(&run, &l, "a", "500"),
-    );
-    let b = run.spawn(
-        "source-b",
-        "skyclock-source",
-        &live_source(&run, &l, "b", "500"),
-    );
+    let [rec, c, g, a, b] = start_recorded(&mut run, &l, &out, &rec_dir, &[], "500");
     let file_b = rec_dir.join(format!("{link}.b.skyc"));
     let needed = [(rec, "recorder"), (a, "source-a"), (b, "source-b")];
     run.wait_until(&needed, "a recording of 1 MB", || {

@@ -13,10 +13,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use serde_json::{json, Value};
@@ -29,10 +27,10 @@ use skyclock_pipeline::sequence::Arrival;
 use skyclock_plots::estimates::{
     estimates_png, no_fit_png, ClockModel, Estimate, Estimates, State,
 };
+use skyclock_service::{iox, main_with, RunSubscriptions};
 use skyclock_wire::clock::monotonic_ns;
 use skyclock_wire::ports::{
-    batch_subscriber, create_node, message_publisher, message_subscriber, open_batch_service,
-    open_message_service, open_wakeup_service, BatchService, BatchSubscriber, DiscardCounter, Ipc,
+    create_node, message_publisher, open_message_service, open_wakeup_service, DiscardCounter, Ipc,
 };
 use skyclock_wire::qos::{EventQos, PubSubQos, BACKPRESSURE_DEADLINE};
 use skyclock_wire::{
@@ -87,15 +85,6 @@ struct Args {
     exit_when_idle: bool,
 }
 
-/// One of a link's four batch streams.
-struct StreamPort {
-    party: Party,
-    channel: Channel,
-    service: BatchService,
-    subscriber: BatchSubscriber,
-    received: u64,
-}
-
 /// What the receiving thread hands to the correlating thread.
 enum Msg {
     /// A batch, copied out of shared memory (the correlator buffers its spans anyway).
@@ -137,25 +126,7 @@ struct LinkResult {
 const WORKER_QUEUE: usize = 1024;
 
 fn main() {
-    init_tracing();
-    if let Err(e) = run(Args::parse()) {
-        tracing::error!("{e:#}");
-        std::process::exit(1);
-    }
-}
-
-/// Logs to stderr; `RUST_LOG` overrides the level (default `info`).
-fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .init();
-}
-
-fn iox<E: core::fmt::Debug>(what: &'static str) -> impl Fn(E) -> anyhow::Error {
-    move |e| anyhow::anyhow!("{what}: {e:?}")
+    main_with(|| run(Args::parse()));
 }
 
 fn run(args: Args) -> Result<()> {
@@ -182,39 +153,9 @@ fn run(args: Args) -> Result<()> {
         &format!("skyclock-correlator-{run_id}"),
         SignalHandlingMode::HandleTerminationRequests,
     )?;
-    let mut listeners: Vec<Listener<Ipc>> = Vec::new();
-    let mut listen = |name: &str| -> Result<()> {
-        if !args.busy_poll {
-            let l = open_wakeup_service(&node, name, &EventQos::WAKEUP)?
-                .listener_builder()
-                .create()
-                .map_err(iox("create listener"))?;
-            listeners.push(l);
-        }
-        Ok(())
-    };
-    let mut ports: Vec<Vec<StreamPort>> = Vec::new();
-    for id in &link_ids {
-        let mut streams = Vec::new();
-        for &(party, channel) in &STREAMS {
-            let name = names::batch(&run_id, id, party, channel)?;
-            let service = open_batch_service(&node, &name, &PubSubQos::BATCH)?;
-            let subscriber = batch_subscriber(&service, &PubSubQos::BATCH)?;
-            listen(&name)?;
-            streams.push(StreamPort {
-                party,
-                channel,
-                service,
-                subscriber,
-                received: 0,
-            });
-        }
-        ports.push(streams);
-    }
-    let ls_name = names::link_state(&run_id)?;
-    let ls_service = open_message_service::<LinkStateMsg>(&node, &ls_name, &PubSubQos::LINK_STATE)?;
-    let ls_sub = message_subscriber(&ls_service, &PubSubQos::LINK_STATE)?;
-    listen(&ls_name)?;
+    let subs = RunSubscriptions::open(&node, &run_id, &link_ids, !args.busy_poll)?;
+    // Batches received per port of `subs`.
+    let mut received = vec![0u64; subs.ports.len()];
 
     // The correlating thread: a single poll can take longer than the backpressure deadline
     // (an acquisition over its span), so receiving must not wait for it, or the sources would
@@ -248,7 +189,7 @@ fn run(args: Args) -> Result<()> {
     // calls at least every 100 ms (the WaitSet timeout); the sources wait longer than that
     // after seeing it (their --connect-grace-ms), so no early batch meets an unconnected,
     // full buffer, which iceoryx2 would skip uncounted.
-    receive_all(&mut ports, &ls_sub, &tx)?;
+    receive_all(&subs, &mut received, &tx)?;
     info!(
         run = %run_id, links = ?args.links, busy_poll = args.busy_poll, use_aux = params.use_aux,
         "correlator ready"
@@ -256,7 +197,8 @@ fn run(args: Args) -> Result<()> {
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
         .map_err(iox("create waitset"))?;
-    let _guards = listeners
+    let _guards = subs
+        .listeners
         .iter()
         .map(|l| waitset.attach_notification(l))
         .collect::<Result<Vec<_>, _>>()
@@ -285,19 +227,14 @@ fn run(args: Args) -> Result<()> {
                 WaitSetRunResult::Interrupt if node.wait(Duration::ZERO).is_err() => break,
                 _ => {}
             }
-            for l in &listeners {
-                l.try_wait(|_| {}).map_err(iox("drain listener"))?;
-            }
+            subs.drain_listeners()?;
         }
-        let n = receive_all(&mut ports, &ls_sub, &tx)?;
+        let n = receive_all(&subs, &mut received, &tx)?;
         if n == 0 && last_check.elapsed() >= Duration::from_millis(100) {
             last_check = Instant::now();
             // Frees the slots of dead sources (kill -9), so that their services can go.
             node.try_cleanup_dead_nodes();
-            let done = ports
-                .iter()
-                .flatten()
-                .all(|s| s.received > 0 && s.service.dynamic_config().number_of_publishers() == 0);
+            let done = subs.producers_done(|i| received[i] > 0);
             if args.exit_when_idle && done {
                 stop_reason = "sources done";
                 break;
@@ -328,8 +265,8 @@ fn run(args: Args) -> Result<()> {
 /// Takes every link state and batch waiting and hands them to the correlating thread.
 /// Returns how many samples it took.
 fn receive_all(
-    ports: &mut [Vec<StreamPort>],
-    ls_sub: &Subscriber<Ipc, LinkStateMsg, ()>,
+    subs: &RunSubscriptions,
+    received: &mut [u64],
     tx: &mpsc::SyncSender<Msg>,
 ) -> Result<usize> {
     let mut n = 0;
@@ -337,25 +274,27 @@ fn receive_all(
         tx.send(m)
             .map_err(|_| anyhow::anyhow!("the correlating thread stopped"))
     };
-    while let Some(s) = ls_sub.receive().map_err(iox("receive link state"))? {
+    while let Some(s) = subs
+        .link_states
+        .receive()
+        .map_err(iox("receive link state"))?
+    {
         n += 1;
         send(Msg::State(*s.payload()))?;
     }
-    for (link, streams) in ports.iter_mut().enumerate() {
-        for s in streams.iter_mut() {
-            while let Some(sample) = s.subscriber.receive().map_err(iox("receive batch"))? {
-                let received_ns = monotonic_ns();
-                n += 1;
-                s.received += 1;
-                send(Msg::Batch {
-                    link,
-                    party: s.party,
-                    channel: s.channel,
-                    header: *sample.user_header(),
-                    tags: sample.payload().to_vec(),
-                    received_ns,
-                })?;
-            }
+    for (s, count) in subs.ports.iter().zip(received.iter_mut()) {
+        while let Some(sample) = s.subscriber.receive().map_err(iox("receive batch"))? {
+            let received_ns = monotonic_ns();
+            n += 1;
+            *count += 1;
+            send(Msg::Batch {
+                link: s.link,
+                party: s.party,
+                channel: s.channel,
+                header: *sample.user_header(),
+                tags: sample.payload().to_vec(),
+                received_ns,
+            })?;
         }
     }
     Ok(n)

@@ -139,11 +139,7 @@ impl Ephemeris<'_> {
 }
 
 fn main() {
-    skyclock_world::init_tracing();
-    if let Err(e) = run(Args::parse()) {
-        tracing::error!("{e:#}");
-        std::process::exit(1);
-    }
+    skyclock_service::main_with(|| run(Args::parse()));
 }
 
 /// The wire message of a predicted state. The non-reciprocity is passed only when the

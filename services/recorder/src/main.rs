@@ -34,20 +34,15 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use serde_json::{json, Value};
-use skyclock_pipeline::convert::{link_state_record, STREAMS};
+use skyclock_pipeline::convert::link_state_record;
 use skyclock_pipeline::sequence::{Arrival, Gap, StreamSeq};
+use skyclock_service::{iox, main_with, RunSubscriptions};
 use skyclock_timetags::native::{self, StreamSpan, TimestampChunk};
-use skyclock_wire::ports::{
-    batch_subscriber, create_node, message_subscriber, open_batch_service, open_message_service,
-    open_wakeup_service, BatchService, BatchSubscriber, Ipc,
-};
-use skyclock_wire::qos::{EventQos, PubSubQos};
-use skyclock_wire::{names, BatchHeader, Channel, LinkId, LinkStateMsg, Party, RunId};
+use skyclock_wire::ports::{create_node, Ipc};
+use skyclock_wire::{BatchHeader, Channel, LinkId, LinkStateMsg, Party, RunId};
 use tracing::{info, warn};
 
 /// When the recorder asks the kernel to put its files on disk.
@@ -280,13 +275,9 @@ impl PartyFile {
     }
 }
 
-/// One of a link's four batch streams.
-struct StreamPort {
-    link: usize,
-    party: Party,
-    channel: Channel,
-    service: BatchService,
-    subscriber: BatchSubscriber,
+/// What the recorder counts of one batch stream.
+#[derive(Default)]
+struct StreamCount {
     seq: StreamSeq,
     tags: u64,
 }
@@ -294,7 +285,8 @@ struct StreamPort {
 /// Everything the recorder holds.
 struct Recorder {
     policy: Fsync,
-    streams: Vec<StreamPort>,
+    /// Per port of the run's subscriptions.
+    counts: Vec<StreamCount>,
     /// Per link: the files of A and B.
     files: Vec<[PartyFile; 2]>,
     link_ids: Vec<LinkId>,
@@ -304,25 +296,7 @@ struct Recorder {
 }
 
 fn main() {
-    init_tracing();
-    if let Err(e) = run(Args::parse()) {
-        tracing::error!("{e:#}");
-        std::process::exit(1);
-    }
-}
-
-/// Logs to stderr; `RUST_LOG` overrides the level (default `info`).
-fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .init();
-}
-
-fn iox<E: core::fmt::Debug>(what: &'static str) -> impl Fn(E) -> anyhow::Error {
-    move |e| anyhow::anyhow!("{what}: {e:?}")
+    main_with(|| run(Args::parse()));
 }
 
 fn run(args: Args) -> Result<()> {
@@ -338,54 +312,24 @@ fn run(args: Args) -> Result<()> {
         &format!("skyclock-recorder-{run_id}"),
         SignalHandlingMode::HandleTerminationRequests,
     )?;
-    let mut listeners: Vec<Listener<Ipc>> = Vec::new();
-    let mut streams = Vec::new();
+    let subs = RunSubscriptions::open(&node, &run_id, &link_ids, true)?;
     let mut files = Vec::new();
-    for (k, &id) in link_ids.iter().enumerate() {
-        for &(party, channel) in &STREAMS {
-            let name = names::batch(&run_id, &id, party, channel)?;
-            let service = open_batch_service(&node, &name, &PubSubQos::BATCH)?;
-            let subscriber = batch_subscriber(&service, &PubSubQos::BATCH)?;
-            listeners.push(
-                open_wakeup_service(&node, &name, &EventQos::WAKEUP)?
-                    .listener_builder()
-                    .create()
-                    .map_err(iox("create listener"))?,
-            );
-            streams.push(StreamPort {
-                link: k,
-                party,
-                channel,
-                service,
-                subscriber,
-                seq: StreamSeq::default(),
-                tags: 0,
-            });
-        }
+    for &id in &link_ids {
         files.push([
             PartyFile::create(run_id, id, Party::A, &args.out_dir, args.fsync)?,
             PartyFile::create(run_id, id, Party::B, &args.out_dir, args.fsync)?,
         ]);
     }
-    let ls_name = names::link_state(&run_id)?;
-    let ls_service = open_message_service::<LinkStateMsg>(&node, &ls_name, &PubSubQos::LINK_STATE)?;
-    let ls_sub = message_subscriber(&ls_service, &PubSubQos::LINK_STATE)?;
-    listeners.push(
-        open_wakeup_service(&node, &ls_name, &EventQos::WAKEUP)?
-            .listener_builder()
-            .create()
-            .map_err(iox("create listener"))?,
-    );
     let mut rec = Recorder {
         policy: args.fsync,
-        streams,
+        counts: subs.ports.iter().map(|_| StreamCount::default()).collect(),
         files,
         link_ids: link_ids.clone(),
         states: 0,
         foreign_states: 0,
         foreign_batches: 0,
     };
-    rec.receive_all(&ls_sub)?;
+    rec.receive_all(&subs)?;
     info!(
         run = %run_id, links = ?args.links, out_dir = %args.out_dir.display(),
         fsync = args.fsync.name(), "recorder ready"
@@ -393,7 +337,8 @@ fn run(args: Args) -> Result<()> {
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
         .map_err(iox("create waitset"))?;
-    let _guards = listeners
+    let _guards = subs
+        .listeners
         .iter()
         .map(|l| waitset.attach_notification(l))
         .collect::<Result<Vec<_>, _>>()
@@ -414,10 +359,8 @@ fn run(args: Args) -> Result<()> {
             WaitSetRunResult::Interrupt if node.wait(Duration::ZERO).is_err() => break,
             _ => {}
         }
-        for l in &listeners {
-            l.try_wait(|_| {}).map_err(iox("drain listener"))?;
-        }
-        let n = rec.receive_all(&ls_sub)?;
+        subs.drain_listeners()?;
+        let n = rec.receive_all(&subs)?;
         if rec.policy == Fsync::Periodic && last_sync.elapsed() >= fsync_every {
             last_sync = Instant::now();
             rec.sync_all()?;
@@ -425,9 +368,7 @@ fn run(args: Args) -> Result<()> {
         if n == 0 && last_check.elapsed() >= Duration::from_millis(100) {
             last_check = Instant::now();
             node.try_cleanup_dead_nodes();
-            let done = rec.streams.iter().all(|s| {
-                s.seq.received() > 0 && s.service.dynamic_config().number_of_publishers() == 0
-            });
+            let done = subs.producers_done(|i| rec.counts[i].seq.received() > 0);
             if args.exit_when_idle && done {
                 stop_reason = "sources done";
                 break;
@@ -435,13 +376,16 @@ fn run(args: Args) -> Result<()> {
         }
     }
     // What is still queued for this subscriber is written before the files close.
-    rec.receive_all(&ls_sub)?;
+    rec.receive_all(&subs)?;
     rec.sync_all()?;
     info!("stopped ({stop_reason})");
-    rec.print_summary();
+    rec.print_summary(&subs);
     if let Some(p) = &args.report {
-        std::fs::write(p, serde_json::to_string_pretty(&rec.report(&args))? + "\n")
-            .with_context(|| format!("write {}", p.display()))?;
+        std::fs::write(
+            p,
+            serde_json::to_string_pretty(&rec.report(&subs, &args))? + "\n",
+        )
+        .with_context(|| format!("write {}", p.display()))?;
         info!("report written to {}", p.display());
     }
     Ok(())
@@ -449,9 +393,13 @@ fn run(args: Args) -> Result<()> {
 
 impl Recorder {
     /// Writes every link state and batch waiting; returns how many it took.
-    fn receive_all(&mut self, ls_sub: &Subscriber<Ipc, LinkStateMsg, ()>) -> Result<usize> {
+    fn receive_all(&mut self, subs: &RunSubscriptions) -> Result<usize> {
         let mut n = 0;
-        while let Some(s) = ls_sub.receive().map_err(iox("receive link state"))? {
+        while let Some(s) = subs
+            .link_states
+            .receive()
+            .map_err(iox("receive link state"))?
+        {
             n += 1;
             let m = *s.payload();
             match self.link_ids.iter().position(|&l| l == m.link_id) {
@@ -464,7 +412,7 @@ impl Recorder {
                 None => self.foreign_states += 1,
             }
         }
-        for s in &mut self.streams {
+        for (s, count) in subs.ports.iter().zip(&mut self.counts) {
             while let Some(sample) = s.subscriber.receive().map_err(iox("receive batch"))? {
                 n += 1;
                 let h = *sample.user_header();
@@ -475,7 +423,7 @@ impl Recorder {
                     continue;
                 }
                 let file = &mut self.files[s.link][usize::from(s.party.code())];
-                match s.seq.observe(h.epoch, h.sequence) {
+                match count.seq.observe(h.epoch, h.sequence) {
                     Arrival::Stale => {
                         warn!(link = %link, party = %s.party, channel = %s.channel, sequence = h.sequence,
                             "stale batch (a retired epoch's): not recorded, counted");
@@ -488,7 +436,7 @@ impl Recorder {
                     }
                     _ => {}
                 }
-                s.tags += sample.payload().len() as u64;
+                count.tags += sample.payload().len() as u64;
                 file.write_batch(&h, sample.payload(), self.policy)?;
             }
         }
@@ -502,7 +450,7 @@ impl Recorder {
         Ok(())
     }
 
-    fn print_summary(&self) {
+    fn print_summary(&self, subs: &RunSubscriptions) {
         for f in self.files.iter().flatten() {
             info!(
                 "{}: {} chunks, {} bytes, {} fsyncs, {} segment(s)",
@@ -513,11 +461,11 @@ impl Recorder {
                 f.segments.len()
             );
         }
-        for s in &self.streams {
+        for (s, c) in subs.ports.iter().zip(&self.counts) {
             info!(
                 link = %self.link_ids[s.link], party = %s.party, channel = %s.channel,
                 "{} batches ({} tags) recorded, {} lost in {} gaps, {} stale",
-                s.seq.received(), s.tags, s.seq.lost(), s.seq.gaps().len(), s.seq.stale()
+                c.seq.received(), c.tags, c.seq.lost(), c.seq.gaps().len(), c.seq.stale()
             );
         }
         info!(
@@ -526,7 +474,7 @@ impl Recorder {
         );
     }
 
-    fn report(&self, args: &Args) -> Value {
+    fn report(&self, subs: &RunSubscriptions, args: &Args) -> Value {
         let files: Vec<Value> = self
             .files
             .iter()
@@ -544,19 +492,20 @@ impl Recorder {
                 })
             })
             .collect();
-        let streams: Vec<Value> = self
-            .streams
+        let streams: Vec<Value> = subs
+            .ports
             .iter()
-            .map(|s| {
+            .zip(&self.counts)
+            .map(|(s, c)| {
                 json!({
                     "link": self.link_ids[s.link].to_string(),
                     "party": s.party.name(),
                     "channel": s.channel.name(),
-                    "received": s.seq.received(),
-                    "tags": s.tags,
-                    "lost": s.seq.lost(),
-                    "stale": s.seq.stale(),
-                    "gaps": s.seq.gaps().iter().map(|g| json!({
+                    "received": c.seq.received(),
+                    "tags": c.tags,
+                    "lost": c.seq.lost(),
+                    "stale": c.seq.stale(),
+                    "gaps": c.seq.gaps().iter().map(|g| json!({
                         "epoch": g.epoch, "first": g.first, "last": g.last, "count": g.len(),
                     })).collect::<Vec<_>>(),
                 })

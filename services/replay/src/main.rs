@@ -35,6 +35,7 @@ use memmap2::Mmap;
 use serde_json::json;
 use skyclock_pipeline::convert::link_state_msg;
 use skyclock_pipeline::latency::Latency;
+use skyclock_service::iox;
 use skyclock_timetags::native::{self, ChunkKind, LinkStateRecord, Recording, Recovery};
 use skyclock_timetags::{Format, TimeTags, FORMAT_HELP};
 use skyclock_wire::ports::{
@@ -183,25 +184,7 @@ struct Port {
 }
 
 fn main() {
-    init_tracing();
-    if let Err(e) = run(Args::parse()) {
-        tracing::error!("{e:#}");
-        std::process::exit(1);
-    }
-}
-
-/// Logs to stderr; `RUST_LOG` overrides the level (default `info`).
-fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .init();
-}
-
-fn iox<E: core::fmt::Debug>(what: &'static str) -> impl Fn(E) -> anyhow::Error {
-    move |e| anyhow::anyhow!("{what}: {e:?}")
+    skyclock_service::main_with(|| run(Args::parse()));
 }
 
 /// Maps `path` read-only.

@@ -128,11 +128,7 @@ struct Stream {
 }
 
 fn main() {
-    skyclock_world::init_tracing();
-    if let Err(e) = run(Args::parse()) {
-        tracing::error!("{e:#}");
-        std::process::exit(1);
-    }
+    skyclock_service::main_with(|| run(Args::parse()));
 }
 
 fn run(args: Args) -> Result<()> {

@@ -4,7 +4,6 @@
 //!
 //! - [`load_scenario`] and [`LinkSpec`]: the scenario and the links, from the command line.
 //! - [`plan`]: a source's batch edges, its lead and its pacing, and the truth grid.
-//! - [`init_tracing`]: the services' log format.
 //!
 //! ```
 //! use skyclock_world::LinkSpec;
@@ -77,16 +76,6 @@ impl LinkSpec {
         };
         Ok(LinkSpec { id, link })
     }
-}
-
-/// Logs to stderr with `tracing`; `RUST_LOG` overrides the level (default `info`).
-pub fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .init();
 }
 
 #[cfg(test)]

@@ -7,11 +7,13 @@
 //!   link states, with a wake-up listener for each, as the correlator and the recorder open them.
 
 use std::fmt::Debug;
+use std::time::Duration;
 
 use anyhow::Result;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
 use skyclock_pipeline::convert::STREAMS;
 use skyclock_wire::ports::{
     batch_subscriber, message_subscriber, open_batch_service, open_message_service,
@@ -117,6 +119,28 @@ impl RunSubscriptions {
             link_states,
             listeners,
         })
+    }
+
+    /// Sleeps in `waitset` (which holds this set's listeners) until a wake-up or `timeout`,
+    /// then drains the listeners. Returns false when the process should stop: a SIGINT or
+    /// SIGTERM. Any other interruption of the wait is no reason to stop: Linux gives an epoll
+    /// wait an EINTR when a stopped process is continued (SIGSTOP, then SIGCONT).
+    pub fn wait(
+        &self,
+        node: &Node<Ipc>,
+        waitset: &WaitSet<Ipc>,
+        timeout: Duration,
+    ) -> Result<bool> {
+        let r = waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
+            .map_err(iox("wait"))?;
+        match r {
+            WaitSetRunResult::TerminationRequest => return Ok(false),
+            WaitSetRunResult::Interrupt if node.wait(Duration::ZERO).is_err() => return Ok(false),
+            _ => {}
+        }
+        self.drain_listeners()?;
+        Ok(true)
     }
 
     /// Drains every listener (after a WaitSet wake-up).

@@ -16,7 +16,6 @@ use clap::Parser;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use serde_json::{json, Value};
 use skyclock_correlate::{AcquireParams, AuxSample, CorrelatorParams};
 use skyclock_pipeline::convert::{estimate_msg, STREAMS};
@@ -212,22 +211,8 @@ fn run(args: Args) -> Result<()> {
             if spins % 4096 == 0 && node.wait(Duration::ZERO).is_err() {
                 break;
             }
-        } else {
-            let r = waitset
-                .wait_and_process_once_with_timeout(
-                    |_| CallbackProgression::Continue,
-                    Duration::from_millis(100),
-                )
-                .map_err(iox("wait"))?;
-            // `Interrupt` is any EINTR of the wait, also the one Linux gives an epoll wait
-            // when a stopped process is continued (SIGSTOP, then SIGCONT): no reason to stop.
-            // A SIGINT or SIGTERM sets the termination flag, which `node.wait` reports.
-            match r {
-                WaitSetRunResult::TerminationRequest => break,
-                WaitSetRunResult::Interrupt if node.wait(Duration::ZERO).is_err() => break,
-                _ => {}
-            }
-            subs.drain_listeners()?;
+        } else if !subs.wait(&node, &waitset, Duration::from_millis(100))? {
+            break;
         }
         let n = receive_all(&subs, &mut received, &tx)?;
         if n == 0 && last_check.elapsed() >= Duration::from_millis(100) {

@@ -35,7 +35,6 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use serde_json::{json, Value};
 use skyclock_pipeline::convert::link_state_record;
 use skyclock_pipeline::sequence::{Arrival, Gap, StreamSeq};
@@ -348,18 +347,9 @@ fn run(args: Args) -> Result<()> {
     let fsync_every = Duration::from_millis(args.fsync_interval_ms.max(1));
     let mut stop_reason = "signal";
     loop {
-        let r = waitset
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                Duration::from_millis(100),
-            )
-            .map_err(iox("wait"))?;
-        match r {
-            WaitSetRunResult::TerminationRequest => break,
-            WaitSetRunResult::Interrupt if node.wait(Duration::ZERO).is_err() => break,
-            _ => {}
+        if !subs.wait(&node, &waitset, Duration::from_millis(100))? {
+            break;
         }
-        subs.drain_listeners()?;
         let n = rec.receive_all(&subs)?;
         if rec.policy == Fsync::Periodic && last_sync.elapsed() >= fsync_every {
             last_sync = Instant::now();

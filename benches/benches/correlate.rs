@@ -166,6 +166,8 @@ fn bench_tracking(c: &mut Criterion) {
         .iter()
         .flat_map(|(_, r)| r.iter().map(|(a, b)| (b - a) as u64))
         .sum();
+    // Returns the correlator too, so that criterion drops it (unmaps its buffers) outside the
+    // timed routine: tearing a correlator down is not tracking.
     let run = |mut c: Correlator| {
         let mut locked_n = 0usize;
         for (cuts, ranges) in &batches {
@@ -177,9 +179,9 @@ fn bench_tracking(c: &mut Criterion) {
                 locked_n += usize::from(e.status == Status::Locked);
             }
         }
-        locked_n
+        (locked_n, c)
     };
-    let n_locked = run(locked.clone());
+    let (n_locked, _) = run(locked.clone());
     assert!(
         n_locked >= 9,
         "only {n_locked} locked intervals while tracking"

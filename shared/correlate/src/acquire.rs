@@ -14,19 +14,37 @@
 //!    sparse at the wider bin).
 //! 2. **Fine, coincidence lists.** Around the coarse peak the candidate pairs are few, so a
 //!    joint (offset, drift) histogram search on the list narrows the peak by 16 per step, and a
-//!    trimmed least-squares line takes over at the jitter scale.
+//!    least-squares line takes over at the jitter scale. The list search takes only as much
+//!    of the coarse window as its peak needs (about 2.5e5 candidates at 5 sigma or more).
 //! 3. **Whole span.** The window doubles around itself until it covers the span, each time
 //!    refitting inside a band set by the current uncertainty; a curvature (range acceleration)
-//!    enters the fit once it is significant.
+//!    enters the fit once it is significant, and is refitted whole at every step.
+//!
+//! The fits of stages 2 and 3 know their accidentals: the band is 4 times the peak's own
+//! width, measured from the scatter about the fit less that of the accidentals in the band,
+//! whose density comes from side bands. On the default link workload the uplink's local
+//! detector (4-5e6 /s) puts about 1% of the peak's coincidences within one sigma of it as
+//! accidentals, and a band of 4 raw RMS then grows without end (the band takes in
+//! accidentals, which widen the RMS, which widens the band): spans above ~50 ms used to fail
+//! as `resolution_out_of_range`.
+//!
+//! **Drift searches.** The full search covers `drift_range` around the predicted `v/c` (or
+//! 0). With a prediction, a narrow one (`guided_drift_range`, the clocks' share) comes first:
+//! its few hypotheses let the coarse window grow to the whole span at the dense side's fine
+//! bin, which a weak uplink at several km/s needs (its full search runs out of hypotheses at
+//! ~0.15 s). Without a prediction, a direction that failed is searched again around the other
+//! direction's measured drift, which differs from its own by `2 y`.
 //!
 //! fpfind (S-Fifteen) estimates drift from two FFT windows and refines by re-binning; here the
 //! drift comes from a line fit to every coincidence of the span, which is the efficient
 //! estimator, and the fine stages never fold the background in.
 
-use crate::coinc::{scan, trimmed_fit, Curve, Direction, LineFit, PeakLine};
+use crate::coinc::{
+    scan, trimmed_fit, Curve, Direction, LineFit, PeakLine, CURVATURE_SIGNIFICANCE,
+};
 use crate::error::{check_range, check_sorted, Channel, CorrelateError};
 use crate::estimate::{LinkSolution, PeakMeasure, Reason, SPEED_OF_LIGHT_MPS};
-use crate::fft::{peak_stats, Folder, PeakStats};
+use crate::fft::{peak_stats, Folder, Order, PeakStats};
 use crate::ChannelDelays;
 
 /// The four timestamp streams of a link, each sorted, in ps on its party's clock.
@@ -78,6 +96,14 @@ pub struct AcquireParams {
     /// prediction). Default 30e-6, which covers LEO range rates up to 7.1 km/s plus clocks.
     /// Allowed [0, 1e-3].
     pub drift_range: f64,
+    /// Half-width of the drift search around a drift already known up to the clocks'
+    /// frequency offset, when it is narrower than `drift_range`: around the predicted range
+    /// rate's `v/c` (tried before the full `drift_range`), and around the other direction's
+    /// measured drift when only one direction locked (the peaks drift at `v/c +- y`, so they
+    /// differ by `2 y`). Few hypotheses cover it, so the coarse window can grow to the whole
+    /// span at a fine bin: on dense streams that is what finds a weak uplink whose full search
+    /// runs out of hypotheses first. Default 2e-6 (clocks within 1 ppm). Allowed [0, 1e-3].
+    pub guided_drift_range: f64,
     /// log2 of the smallest coarse FFT length. The coarse bin is the smallest power of two ps
     /// with `bins * bin >= 2 * offset_range`. Default 18. Allowed 10..=24.
     pub fft_log2: u32,
@@ -122,6 +148,7 @@ impl Default for AcquireParams {
         AcquireParams {
             offset_range_ps: 1e11,
             drift_range: 30e-6,
+            guided_drift_range: 2e-6,
             fft_log2: 18,
             max_fft_log2: 21,
             max_fold_occupancy: 1.0,
@@ -149,6 +176,13 @@ impl AcquireParams {
             "(0, 1e12]",
         )?;
         check_range("drift_range", self.drift_range, 0.0, 1e-3, "[0, 1e-3]")?;
+        check_range(
+            "guided_drift_range",
+            self.guided_drift_range,
+            0.0,
+            1e-3,
+            "[0, 1e-3]",
+        )?;
         check_range("fft_log2", self.fft_log2 as f64, 10.0, 24.0, "10..=24")?;
         check_range(
             "max_fft_log2",
@@ -244,8 +278,10 @@ pub struct PeakFit {
     /// Rate of change of the drift, `d(dT/ds)/ds`, in 1/s: `a / c` for a range acceleration
     /// `a`. 0 unless the span shows a significant curvature.
     pub drift_rate_per_s: f64,
-    /// When `drift_rate_per_s` is 0, a bound on the drift rate the span may hide (the
-    /// rejected curvature plus 4 standard errors), in 1/s; else 0.
+    /// A bound on the error of `drift_rate_per_s`, in 1/s: when that is 0, on the drift rate
+    /// the span may hide (the rejected curvature plus 4 standard errors); else 4 standard
+    /// errors of the fitted one. Either way a tracker that extrapolates the lock's drift by
+    /// `dt` should allow `drift_rate_bound_per_s * dt` for it.
     pub drift_rate_bound_per_s: f64,
     /// Standard error of the peak position at the reference time, in ps.
     pub sigma_ps: f64,
@@ -316,7 +352,9 @@ pub enum AcquireOutcome {
 /// Finds `T_AB` and `T_BA`, with drifts, over the B-time span `[start_ps, end_ps)`.
 ///
 /// A's channels should cover the span widened by `params.offset_range_ps` on both sides. A
-/// predicted range rate (m/s), when given, centres the drift search on `v/c`.
+/// predicted range rate (m/s), when given, centres the drift searches on `v/c`, the narrow
+/// one (`params.guided_drift_range`) first. Without one, a direction that fails is searched
+/// again around the other direction's drift (see the module documentation).
 ///
 /// Errors are for bad input only (unsorted or empty streams, bad parameters, an empty span);
 /// a statistical failure is an [`AcquireOutcome::Failed`] with its [`Reason`].
@@ -342,15 +380,53 @@ pub fn acquire(
         direction: dir,
         significance,
     };
-    let ab = match acquire_direction(tags, Direction::AB, span, drift_centre, params) {
-        Ok(fit) => fit,
-        Err(f) => return Ok(fail(Direction::AB, f)),
+    // With a prediction, a narrow search around it first (the clocks are close), then the
+    // full one.
+    let full = DriftSearch {
+        centre: drift_centre,
+        half: params.drift_range,
     };
-    let ba = match acquire_direction(tags, Direction::BA, span, drift_centre, params) {
-        Ok(fit) => fit,
-        Err(f) => return Ok(fail(Direction::BA, f)),
+    let guided = |centre: f64| DriftSearch {
+        centre,
+        half: params.guided_drift_range,
     };
-    Ok(AcquireOutcome::Locked(Lock { ab, ba }))
+    let narrower = params.guided_drift_range < params.drift_range;
+    let plan: &[DriftSearch] = if range_rate_mps.is_some() && narrower {
+        &[guided(drift_centre), full]
+    } else {
+        &[full]
+    };
+    let ab = acquire_direction(tags, Direction::AB, span, plan, params);
+    // A lock on BA would guide AB's search to where the narrow search around the prediction
+    // already looked, so with a prediction (or without a narrower search) a failed AB ends
+    // the attempt, as it costs the most.
+    if let Err(f) = ab {
+        if range_rate_mps.is_some() || !narrower {
+            return Ok(fail(Direction::AB, f));
+        }
+    }
+    let ba = acquire_direction(tags, Direction::BA, span, plan, params);
+    // When one direction locked, the other's drift is known up to 2 y: search around it.
+    let retry = |dir, other: &PeakFit, failure: Failure| {
+        if narrower {
+            acquire_direction(tags, dir, span, &[guided(other.line.drift)], params)
+                .map_err(|_| failure)
+        } else {
+            Err(failure)
+        }
+    };
+    Ok(match (ab, ba) {
+        (Ok(ab), Ok(ba)) => AcquireOutcome::Locked(Lock { ab, ba }),
+        (Err(f), Ok(ba)) => match retry(Direction::AB, &ba, f) {
+            Ok(ab) => AcquireOutcome::Locked(Lock { ab, ba }),
+            Err(f) => fail(Direction::AB, f),
+        },
+        (Ok(ab), Err(f)) => match retry(Direction::BA, &ab, f) {
+            Ok(ba) => AcquireOutcome::Locked(Lock { ab, ba }),
+            Err(f) => fail(Direction::BA, f),
+        },
+        (Err(f), Err(_)) => fail(Direction::AB, f),
+    })
 }
 
 /// The span `[start_ps, end_ps)` as signed times, or why it is not a span.
@@ -477,7 +553,11 @@ pub fn acquire_pair(
             b_remote_ps: &[],
         },
     };
-    let fit = match acquire_direction(&tags, dir, span, 0.0, params) {
+    let full = DriftSearch {
+        centre: 0.0,
+        half: params.drift_range,
+    };
+    let fit = match acquire_direction(&tags, dir, span, &[full], params) {
         Ok(fit) => fit,
         Err((reason, significance)) => {
             return Ok(PairOutcome::Failed {
@@ -521,9 +601,6 @@ const FINAL_REFITS: u32 = 4;
 const LIST_NARROWING: f64 = 16.0;
 
 type Failure = (Reason, f64);
-fn dbg() -> bool {
-    std::env::var_os("ACQ_DEBUG").is_some()
-}
 
 /// Coarse result: a line whose offset is known to about a bin, and the bin.
 struct Coarse {
@@ -540,13 +617,21 @@ pub(crate) fn slice_in(tags: &[u64], lo: i64, hi: i64) -> &[u64] {
     &tags[tags.partition_point(|&t| t < lo)..tags.partition_point(|&t| t < hi)]
 }
 
+/// The drifts a coarse search covers: `centre +- half`.
+#[derive(Clone, Copy, Debug)]
+struct DriftSearch {
+    centre: f64,
+    half: f64,
+}
+
 fn coarse(
     tags: &LinkTags<'_>,
     dir: Direction,
     span: (i64, i64),
-    drift_centre: f64,
+    drifts: DriftSearch,
     p: &AcquireParams,
 ) -> Result<Coarse, Failure> {
+    let (drift_centre, drift_range) = (drifts.centre, drifts.half);
     let range = p.offset_range_ps.ceil() as i64;
     let span_len = span.1 - span.0;
     let (b_tags, a_tags) = match dir {
@@ -568,8 +653,8 @@ fn coarse(
     let density = (a_count as f64 / (2 * range).max(1) as f64)
         .max(slice_in(b_tags, span.0, span.1).len() as f64 / span_len as f64);
     let mut folder: Option<Folder> = None;
-    let base_window = if p.drift_range > 0.0 {
-        (bin0 as f64 / p.drift_range) as i64
+    let base_window = if drift_range > 0.0 {
+        (bin0 as f64 / drift_range) as i64
     } else {
         span_len >> p.max_doublings
     };
@@ -590,8 +675,8 @@ fn coarse(
                 bin *= 2;
             }
         }
-        let hyps = if p.drift_range > 0.0 {
-            (2.0 * p.drift_range * tw as f64 / bin as f64).ceil() as usize + 1
+        let hyps = if drift_range > 0.0 {
+            (2.0 * drift_range * tw as f64 / bin as f64).ceil() as usize + 1
         } else {
             1
         };
@@ -599,9 +684,6 @@ fn coarse(
             break;
         }
         let max_lag_bins = range / bin + 1;
-        if dbg() {
-            eprintln!("DBG {dir:?} level {level} tw {tw} bin {bin} log2 {log2} hyps {hyps} a_count {a_count} density {density:e}");
-        }
         // The window sits mid-span, so that A's widened window is filled with data and the
         // correlation's background is flat over the searched lags.
         let w0 = span.0 + (span_len - tw) / 2;
@@ -620,22 +702,22 @@ fn coarse(
                 slot => slot.insert(Folder::new(n, bin)),
             };
             let step = if hyps > 1 {
-                2.0 * p.drift_range / (hyps - 1) as f64
+                2.0 * drift_range / (hyps - 1) as f64
             } else {
                 0.0
             };
             let a_spec = folder.spectrum(a_win.iter().map(|&t| t as i64 - w0));
             // Drift hypotheses shift the peak by up to drift_range * range between them.
-            let exclude = 3 + (2.0 * p.drift_range * range as f64 / bin as f64).ceil() as i64;
+            let exclude = 3 + (2.0 * drift_range * range as f64 / bin as f64).ceil() as i64;
             let mut best: Option<(PeakStats, f64)> = None;
             let mut others: Vec<PeakStats> = Vec::with_capacity(hyps);
             for h in 0..hyps {
-                let r = drift_centre - p.drift_range + step * h as f64;
+                let r = drift_centre - drift_range + step * h as f64;
                 let sign = match dir {
                     Direction::AB => -1.0,
                     Direction::BA => 1.0,
                 };
-                let b_spec = folder.spectrum_flattened(
+                folder.flattened(
                     b_win.iter().map(|&t| {
                         let t = t as i64;
                         t - w0 + (sign * r * (t - s0) as f64).round() as i64
@@ -643,8 +725,8 @@ fn coarse(
                     tw,
                 );
                 let c = match dir {
-                    Direction::AB => folder.correlate(&a_spec, &b_spec),
-                    Direction::BA => folder.correlate(&b_spec, &a_spec),
+                    Direction::AB => folder.correlate(&a_spec, Order::WindowSecond),
+                    Direction::BA => folder.correlate(&a_spec, Order::WindowFirst),
                 };
                 if let Some(st) = peak_stats(c, max_lag_bins, exclude) {
                     if best.is_none_or(|(b, _)| st.significance > b.significance) {
@@ -655,19 +737,6 @@ fn coarse(
                     } else {
                         others.push(st);
                     }
-                }
-            }
-            if dbg() {
-                if let Some((st, r)) = best {
-                    eprintln!(
-                        "DBG   best sig {:.2} lag {} off {} r {r:e} runner {:.2} b_win {} a_win {}",
-                        st.significance,
-                        st.lag_bins,
-                        (st.lag_bins as f64 + 1.0) * bin as f64,
-                        st.runner_up,
-                        b_win.len(),
-                        a_win.len()
-                    );
                 }
             }
             match best {
@@ -794,14 +863,281 @@ fn apply_fit(curve: &Curve, fit: &LineFit) -> Curve {
     }
 }
 
+/// A peak fitted against its accidentals: the line (or parabola) of the points inside the final
+/// band, and the peak's own width.
+struct BandFit {
+    /// The least-squares fit of the last pass. Its covariance is that of an unweighted fit
+    /// inside the band, accidentals included, so its standard errors are the estimator's.
+    fit: LineFit,
+    /// RMS width of the peak with the accidentals' share of the scatter taken out, in ps.
+    width_ps: f64,
+}
+
+/// How [`band_fit`] ended.
+enum BandOutcome {
+    /// The peak, fitted.
+    Fit(BandFit),
+    /// Fewer than 3 points in the starting band.
+    NoPeak,
+    /// The side bands hold far more than the accidentals the rates predict: the peak is wider
+    /// than the points collected.
+    Wider,
+}
+
+/// Most passes of [`band_fit`].
+const BAND_FIT_PASSES: usize = 8;
+
+/// Fits the peak in `points`, residuals `(s, e)` about `curve` collected within
+/// `+-collect_ps`, starting inside `+-start_band_ps`; `curve` and the residuals follow the
+/// fit. `accidental_density` is the accidentals per ps of residual that the streams' rates
+/// predict.
+///
+/// Each pass fits the points inside the band, then sets the band to `FIT_BAND_SIGMAS` times
+/// the peak's width, measured from the scatter about the fit less that of the accidentals
+/// inside the band: their density comes from the side bands out to `collect_ps`, and a flat
+/// density over `+-w` adds `w^2 / 3` per accidental. Without this, on dense streams
+/// (accidentals within one sigma of the peak above about 1% of its coincidences, as on the
+/// default link's uplink, with a 5e6 /s local detector) the raw RMS of a band of 4 RMS grows
+/// with the band: each pass takes in more accidentals, widens the band further and runs
+/// away, to a fit as wide as the window the band started from.
+///
+/// The side bands measure the accidentals only where the peak has no tails; when they hold
+/// more than twice what the rates predict, the peak is wider than the points collected
+/// ([`BandOutcome::Wider`]). (Dead time makes them hold somewhat fewer: a detected partner
+/// keeps the local detector's other tags away from the peak.)
+fn band_fit(
+    points: &mut [(i64, f64)],
+    curve: &mut Curve,
+    start_band_ps: f64,
+    collect_ps: f64,
+    min_band_ps: f64,
+    accidental_density: f64,
+) -> BandOutcome {
+    let mut band = start_band_ps.max(min_band_ps);
+    // How far the residuals moved since collection: the side bands end that far inside
+    // the collected half-width.
+    let mut moved = 0.0f64;
+    let mut out = None;
+    let mut sides = (0usize, 0.0f64);
+    for pass in 0..BAND_FIT_PASSES {
+        // The fit is of the whole curvature, not of a correction to the curve's: a
+        // correction is kept only when significant, so refitting one would leave the
+        // curvature where a shorter window put it, up to 4 of the longer window's standard
+        // errors off, and a straight line through that left-out parabola moves the peak at
+        // the centre by a third of its excursion at the edges.
+        let (r, curv) = (curve.line.ref_time_ps, curve.curv);
+        let bend = |s: i64| {
+            let u = (s - r) as f64;
+            curv * u * u
+        };
+        let inside: Vec<(i64, f64)> = points
+            .iter()
+            .filter(|&&(_, e)| e.abs() <= band)
+            .map(|&(s, e)| (s, e + bend(s)))
+            .collect();
+        // Fewer than 3 points in the band: the last pass's fit stands, if any.
+        let Some(fit) = trimmed_fit(&inside, f64::MAX, FIT_BAND_SIGMAS, min_band_ps, 1, true)
+        else {
+            break;
+        };
+        *curve = apply_fit(&Curve::straight(curve.line), &fit);
+        let mut shift = 0.0f64;
+        for (s, e) in points.iter_mut() {
+            let v = fit.value(*s as f64) - bend(*s);
+            *e -= v;
+            shift = shift.max(v.abs());
+        }
+        moved += shift;
+        let side_hi = collect_ps - moved;
+        let (mut n_in, mut sum2, mut n_side) = (0usize, 0.0, 0usize);
+        for &(_, e) in points.iter() {
+            let a = e.abs();
+            if a <= band {
+                n_in += 1;
+                sum2 += e * e;
+            } else if a <= side_hi {
+                n_side += 1;
+            }
+        }
+        let side_width = 2.0 * (side_hi - band);
+        let density = if side_width > 0.0 {
+            n_side as f64 / side_width
+        } else {
+            0.0
+        };
+        sides = (n_side, side_width.max(0.0));
+        // The accidentals' share, taken out; on a handful of points the side bands are too
+        // few to take out more than 3/4 of the raw scatter in one pass.
+        let acc = 2.0 * band * density;
+        let signal = (n_in as f64 - acc).max(1.0);
+        let raw = sum2 / n_in.max(1) as f64;
+        let var = ((sum2 - acc * band * band / 3.0) / signal).max(raw / 4.0);
+        let width = var.sqrt();
+        out = Some(BandFit {
+            fit,
+            width_ps: width,
+        });
+        let next = (FIT_BAND_SIGMAS * width).max(min_band_ps);
+        let settled = (next - band).abs() <= 0.01 * band;
+        band = next;
+        if settled && pass > 0 {
+            break;
+        }
+    }
+    let expected = accidental_density * sides.1;
+    if sides.0 as f64 > 2.0 * expected + 5.0 * expected.sqrt() + 5.0 {
+        return BandOutcome::Wider;
+    }
+    out.map_or(BandOutcome::NoPeak, BandOutcome::Fit)
+}
+
+/// Accidental pairs per ps of residual that `dir`'s streams predict over the B-time
+/// `window`: the scanned (remote) channel's tags times the local channel's rate.
+fn accidental_density(tags: &LinkTags<'_>, dir: Direction, (lo, hi): (i64, i64)) -> f64 {
+    let (remote, local) = tags.for_direction(dir);
+    // A's channels sit within the offset range of B's, which changes the count, not the
+    // rate.
+    let n_remote = slice_in(remote, lo, hi).len() as f64;
+    n_remote * slice_in(local, lo, hi).len() as f64 / (hi - lo).max(1) as f64
+}
+
+/// How many times wider than `max_peak_rms_ps` (and than the coarse bin) the collection may
+/// grow before a peak that still fills its side bands is out of range.
+const MAX_COLLECT_RMS: f64 = 8.0;
+/// Each widening of the collection multiplies it by this.
+const COLLECT_WIDENING: f64 = 4.0;
+
+/// Collects `dir`'s pairs within `+-collect_ps` of `curve` over `window` and fits the peak
+/// ([`band_fit`]) from `+-band_ps`, widening the collection while the peak fills its side
+/// bands (up to `MAX_COLLECT_RMS` times the smaller of `max_peak_rms_ps` and the coarse
+/// bin `c`). `curve` follows the fit.
+#[allow(clippy::too_many_arguments)]
+fn fit_window(
+    tags: &LinkTags<'_>,
+    dir: Direction,
+    curve: &mut Curve,
+    window: (i64, i64),
+    band_ps: f64,
+    collect_ps: f64,
+    p: &AcquireParams,
+    c: &Coarse,
+) -> Result<BandFit, Failure> {
+    let significance = c.significance;
+    let limit = MAX_COLLECT_RMS * p.max_peak_rms_ps.min(c.bin_ps as f64);
+    let min_band = 4.0 * p.resolution_ps;
+    let density = accidental_density(tags, dir, window);
+    let (mut band, mut collect_half) = (band_ps, collect_ps.max(band_ps));
+    loop {
+        let mut c = *curve;
+        let mut points = collect(tags, dir, &c, collect_half, window);
+        match band_fit(&mut points, &mut c, band, collect_half, min_band, density) {
+            BandOutcome::Fit(bf) => {
+                *curve = c;
+                return Ok(bf);
+            }
+            BandOutcome::NoPeak => return Err((Reason::NoSignificantPeak, significance)),
+            BandOutcome::Wider => {
+                if collect_half >= limit {
+                    return Err((Reason::ResolutionOutOfRange, significance));
+                }
+                band = collect_half;
+                collect_half *= COLLECT_WIDENING;
+            }
+        }
+    }
+}
+
+/// Searches the drifts of `plan` in turn, each coarse peak refined, until one locks. A
+/// failure is the first refinement's (a peak was found but did not hold), else the most
+/// significant coarse one.
 fn acquire_direction(
     tags: &LinkTags<'_>,
     dir: Direction,
     span: (i64, i64),
-    drift_centre: f64,
+    plan: &[DriftSearch],
     p: &AcquireParams,
 ) -> Result<PeakFit, Failure> {
-    let c = coarse(tags, dir, span, drift_centre, p)?;
+    let mut coarse_failure: Failure = (Reason::TooFewEvents, 0.0);
+    let mut refine_failure: Option<Failure> = None;
+    for &drifts in plan {
+        match coarse(tags, dir, span, drifts, p) {
+            Ok(c) => match refine(tags, dir, span, &c, p) {
+                Ok(fit) => return Ok(fit),
+                Err(f) => {
+                    refine_failure.get_or_insert(f);
+                }
+            },
+            Err(f) => {
+                if f.1 >= coarse_failure.1 {
+                    coarse_failure = f;
+                }
+            }
+        }
+    }
+    Err(refine_failure.unwrap_or(coarse_failure))
+}
+
+/// A bound on the error of `fit`'s curvature, in 1/ps^2: its own bound when it rejected one,
+/// else `CURVATURE_SIGNIFICANCE` standard errors of the fitted one.
+///
+/// The fit exposes the drift's standard error at any time, `g(s) = slope_sigma(s)^2`, a
+/// quadratic in `s` whose second difference over `+-h` is `8 h^2` times the curvature's
+/// variance.
+fn curvature_bound(fit: &LineFit, h_ps: f64) -> f64 {
+    if fit.curv_bound > 0.0 || fit.curv == 0.0 {
+        return fit.curv_bound;
+    }
+    let h = h_ps.max(1.0);
+    let g = |s: f64| fit.slope_sigma(s).powi(2);
+    let m = fit.mean_s_ps;
+    let var = (g(m + h) + g(m - h) - 2.0 * g(m)) / (8.0 * h * h);
+    CURVATURE_SIGNIFICANCE * var.max(0.0).sqrt()
+}
+
+/// Most candidate pairs the list search takes (stage 2 of refinement).
+const LIST_MAX_CANDIDATES: f64 = 2.5e5;
+/// Least significance, extrapolated from the coarse peak's, that the list search's window
+/// keeps.
+const LIST_MIN_SIGNIFICANCE: f64 = 5.0;
+
+/// The part of the coarse window, about its centre, that the list search takes.
+///
+/// The candidates within `+-half_ps` of the coarse line grow with the window times the local
+/// rate: a window that grew to the span at a coarse bin of a microsecond, on a 4e6 /s local
+/// detector, holds millions, where a peak standing 10 sigma out of them needs far fewer. So
+/// the window shrinks to about `LIST_MAX_CANDIDATES`, unless that would take the peak's
+/// significance (which grows as the square root of the window) below
+/// `LIST_MIN_SIGNIFICANCE`. The rest of the window is the whole-span stage's to take in.
+fn list_window(tags: &LinkTags<'_>, dir: Direction, c: &Coarse, half_ps: f64) -> (i64, i64) {
+    let (remote, local) = tags.for_direction(dir);
+    let (lo, hi) = c.window;
+    let len = (hi - lo) as f64;
+    // Rates from the tags in the window's range of times: A's channels sit within the offset
+    // range of B's, which changes the count, not the rate.
+    let n_remote = slice_in(remote, lo, hi).len() as f64;
+    let local_rate = slice_in(local, lo, hi).len() as f64 / len;
+    let expected = n_remote * local_rate * 2.0 * half_ps;
+    let by_count = LIST_MAX_CANDIDATES / expected.max(1.0);
+    let by_significance = (LIST_MIN_SIGNIFICANCE / c.significance.max(1e-9)).powi(2);
+    let frac = by_count.max(by_significance);
+    if frac >= 1.0 {
+        return c.window;
+    }
+    let sub = ((len * frac) as i64).max(1);
+    let centre = c.line.ref_time_ps;
+    let lo2 = (centre - sub / 2).max(lo);
+    (lo2, (lo2 + sub).min(hi))
+}
+
+/// Refines a coarse peak: the list search on (part of) the coarse window, then the window
+/// grown to the span.
+fn refine(
+    tags: &LinkTags<'_>,
+    dir: Direction,
+    span: (i64, i64),
+    c: &Coarse,
+    p: &AcquireParams,
+) -> Result<PeakFit, Failure> {
     let min_band = 4.0 * p.resolution_ps;
     let bin = c.bin_ps as f64;
     // Stage 2: narrow the peak on the coarse window's candidate list.
@@ -809,8 +1145,9 @@ fn acquire_direction(
     let mut half = 2.5 * bin;
     let mut drift_half = c.drift_step / 2.0 + bin / (c.window.1 - c.window.0) as f64;
     let mut step_bin = bin / LIST_NARROWING;
-    let max_u = ((c.window.1 - c.window.0) / 2) as f64;
-    let mut points = collect(tags, dir, &Curve::straight(line), half, c.window);
+    let list_window = list_window(tags, dir, c, half);
+    let max_u = ((list_window.1 - list_window.0) / 2) as f64;
+    let mut points = collect(tags, dir, &Curve::straight(line), half, list_window);
     loop {
         let (de, dd) = list_search(&points, line.ref_time_ps, half, drift_half, step_bin, max_u);
         line.offset_ps += de;
@@ -825,66 +1162,56 @@ fn acquire_direction(
         }
         step_bin = (step_bin / LIST_NARROWING).max(p.list_min_bin_ps);
     }
-    if dbg() {
-        eprintln!(
-            "DBG stage2 line {line:?} half {half} points {}",
-            points.len()
-        );
-    }
-    let mut fit = trimmed_fit(&points, half, FIT_BAND_SIGMAS, min_band, 6, true)
-        .ok_or((Reason::TooFewEvents, c.significance))?;
-    if dbg() {
-        eprintln!(
-            "DBG fit0 n {} rms {} slope {:e}",
-            fit.n, fit.rms_ps, fit.slope
-        );
-    }
-    let mut curve = apply_fit(&Curve::straight(line), &fit);
+    // The narrowed line, with side bands for the accidentals.
+    let mut curve = Curve::straight(line);
+    let mut bf = fit_window(
+        tags,
+        dir,
+        &mut curve,
+        list_window,
+        half,
+        SIDE_BAND_SIGMAS * half,
+        p,
+        c,
+    )?;
     // Stage 3: grow the window to the whole span. The band covers the current fit's
     // uncertainty at the new window's edges, including a curvature the fit left out; the fit
     // takes a curvature (range acceleration) once it is significant.
     // On the whole span it refits until the fit stops gaining points (at most
     // FINAL_REFITS times), so that a curvature first seen near the centre is followed out to
     // the span's edges even when the coarse window already covered the span.
-    let mut window = c.window;
+    let mut window = list_window;
     let mut refits = 0;
     let mut last_n = 0;
     while refits < FINAL_REFITS {
         if window == span {
-            if fit.n <= last_n + last_n / 1000 {
+            if bf.fit.n <= last_n + last_n / 1000 {
                 break;
             }
             refits += 1;
         }
-        last_n = fit.n;
+        last_n = bf.fit.n;
         let len = window.1 - window.0;
         window = ((window.0 - len).max(span.0), (window.1 + len).min(span.1));
+        let (fit, width) = (&bf.fit, bf.width_ps);
         let edge_band = |s: i64| {
             let u = (s - curve.line.ref_time_ps) as f64;
-            FIT_BAND_SIGMAS * (fit.rms_ps + fit.value_sigma(s as f64)) + fit.curv_bound * u * u
+            FIT_BAND_SIGMAS * (width + fit.value_sigma(s as f64)) + fit.curv_bound * u * u
         };
         let band = edge_band(window.0).max(edge_band(window.1)).max(min_band);
-        let points = collect(tags, dir, &curve, band, window);
-        fit = trimmed_fit(&points, band, FIT_BAND_SIGMAS, min_band, 4, true)
-            .ok_or((Reason::TooFewEvents, c.significance))?;
-        curve = apply_fit(&curve, &fit);
-        if dbg() {
-            eprintln!(
-                "DBG stage3 window {window:?} band {band} points {} n {} rms {} curve {curve:?}",
-                points.len(),
-                fit.n,
-                fit.rms_ps
-            );
-        }
+        let collect_half = band + (SIDE_BAND_SIGMAS - FIT_BAND_SIGMAS) * width.max(min_band);
+        bf = fit_window(tags, dir, &mut curve, window, band, collect_half, p, c)?;
     }
-    if fit.rms_ps > p.max_peak_rms_ps {
+    let width = bf.width_ps;
+    let fit = bf.fit;
+    if width > p.max_peak_rms_ps {
         return Err((Reason::ResolutionOutOfRange, c.significance));
     }
     // Final: refer to the span centre, count core and side bands.
     let centre = span.0 + (span.1 - span.0) / 2;
     let curve = curve.rebased(centre);
-    let band = (FIT_BAND_SIGMAS * fit.rms_ps).max(min_band);
-    let side = (SIDE_BAND_SIGMAS * fit.rms_ps).max(3.0 * min_band);
+    let band = (FIT_BAND_SIGMAS * width).max(min_band);
+    let side = (SIDE_BAND_SIGMAS * width).max(3.0 * min_band);
     let (mut core, mut sides) = (0u64, 0u64);
     for (_, e) in collect(tags, dir, &curve, side, span) {
         if e.abs() <= band {
@@ -900,10 +1227,10 @@ fn acquire_direction(
     Ok(PeakFit {
         line: curve.line,
         drift_rate_per_s: 2.0 * curve.curv * 1e12,
-        drift_rate_bound_per_s: 2.0 * fit.curv_bound * 1e12,
+        drift_rate_bound_per_s: 2.0 * curvature_bound(&fit, (span.1 - span.0) as f64 / 2.0) * 1e12,
         sigma_ps: fit.value_sigma(centre as f64),
         drift_sigma: fit.slope_sigma(centre as f64),
-        rms_ps: fit.rms_ps,
+        rms_ps: width,
         coincidences: core,
         accidentals,
         band_ps: band,

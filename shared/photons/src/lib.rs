@@ -51,6 +51,7 @@ pub mod emulator;
 pub mod error;
 pub mod motion;
 pub mod rng;
+mod sampler;
 pub mod truth;
 
 pub use clock::{Clock, ClockModel};

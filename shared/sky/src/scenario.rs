@@ -294,11 +294,11 @@ pub const BUILTIN_SCENARIOS: [&str; 3] = ["single-orbit", "master-clock", "reali
 
 /// The realistic profile's N_min: the slope of the uncompensated smear `v T_acq / c` against
 /// `v / (c R eta)` in `skyclock nmin --jitter-ps 350 --eta 3e-3,1e-2,3e-2,1e-1 --v-mps
-/// 0,300,1000 --seeds 20`, 93 +- 3 (5 moving points; the count `R eta T_acq` over all 8
-/// detected points gives 82 +- 10). The paper's 10 assumes a jitter-free peak; with 350 ps per
-/// detector a 5-sigma lock in 90 % of trials needs about nine times as many pairs.
+/// 0,300,1000 --seeds 20`, 28.3 +- 0.4 (7 moving points; the count `R eta T_acq` over all 11
+/// detected points gives 25.7 +- 1.1). The paper's 10 assumes a jitter-free peak; with 350 ps
+/// per detector a 5-sigma lock in 90 % of trials needs about 2.8 times as many pairs.
 /// docs/nmin.md has the run.
-pub const REALISTIC_N_MIN: f64 = 93.0;
+pub const REALISTIC_N_MIN: f64 = 28.0;
 
 impl Scenario {
     /// A built-in scenario by name (see [`BUILTIN_SCENARIOS`]).

@@ -215,7 +215,10 @@ fn moving_link_estimates_hold_in_both_profiles() {
             .unwrap()
             .link
             .nonreciprocity_correction;
-        let (points, s, link, cfg) = pass(profile, correction, 20.0);
+        // 60 s (about 570 estimates): the 99 % bar then allows 5 beyond 3 sigma, where 1.5 are
+        // expected for honest Gaussian errors; over 20 s (191 estimates, 1 allowed) the bar
+        // failed for about a fifth of random seeds with correct sigmas.
+        let (points, s, link, cfg) = pass(profile, correction, 60.0);
         let l = locked(&points);
         let z: Vec<f64> = l
             .iter()

@@ -9,7 +9,7 @@
 use std::fmt::Debug;
 use std::time::Duration;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -45,6 +45,14 @@ pub fn main_with(run: impl FnOnce() -> Result<()>) {
 /// Converts an iceoryx2 error (only `Debug`) into an `anyhow` error saying what failed.
 pub fn iox<E: Debug>(what: &'static str) -> impl Fn(E) -> anyhow::Error {
     move |e| anyhow::anyhow!("{what}: {e:?}")
+}
+
+/// The link ids given on a command line (`--links`), each validated.
+pub fn parse_link_ids(links: &[String]) -> Result<Vec<LinkId>> {
+    links
+        .iter()
+        .map(|l| LinkId::new(l).with_context(|| format!("--links: {l:?}")))
+        .collect()
 }
 
 /// One batch stream of a run: a link's party's channel, its service and a subscriber.

@@ -26,7 +26,7 @@ use skyclock_pipeline::sequence::Arrival;
 use skyclock_plots::estimates::{
     estimates_png, no_fit_png, ClockModel, Estimate, Estimates, State,
 };
-use skyclock_service::{iox, main_with, RunSubscriptions};
+use skyclock_service::{iox, main_with, parse_link_ids, RunSubscriptions};
 use skyclock_wire::clock::monotonic_ns;
 use skyclock_wire::ports::{
     create_node, message_publisher, open_message_service, open_wakeup_service, DiscardCounter, Ipc,
@@ -141,11 +141,7 @@ fn run(args: Args) -> Result<()> {
         ..CorrelatorParams::default()
     };
     params.validate()?;
-    let link_ids = args
-        .links
-        .iter()
-        .map(|l| LinkId::new(l).context("--links"))
-        .collect::<Result<Vec<_>>>()?;
+    let link_ids = parse_link_ids(&args.links)?;
     std::fs::create_dir_all(&args.out_dir)
         .with_context(|| format!("create {}", args.out_dir.display()))?;
     let node = create_node(

@@ -38,7 +38,7 @@ use iceoryx2::prelude::*;
 use serde_json::{json, Value};
 use skyclock_pipeline::convert::link_state_record;
 use skyclock_pipeline::sequence::{Arrival, Gap, StreamSeq};
-use skyclock_service::{iox, main_with, RunSubscriptions};
+use skyclock_service::{iox, main_with, parse_link_ids, RunSubscriptions};
 use skyclock_timetags::native::{self, StreamSpan, TimestampChunk};
 use skyclock_wire::ports::{create_node, Ipc};
 use skyclock_wire::{BatchHeader, Channel, LinkId, LinkStateMsg, Party, RunId};
@@ -300,11 +300,7 @@ fn main() {
 
 fn run(args: Args) -> Result<()> {
     let run_id = RunId::new(&args.run_id).context("--run-id")?;
-    let link_ids = args
-        .links
-        .iter()
-        .map(|l| LinkId::new(l).context("--links"))
-        .collect::<Result<Vec<_>>>()?;
+    let link_ids = parse_link_ids(&args.links)?;
     std::fs::create_dir_all(&args.out_dir)
         .with_context(|| format!("create {}", args.out_dir.display()))?;
     let node = create_node(

@@ -293,6 +293,15 @@ fn open_input(spec: &str, from: Option<Format>, offsets: &[i64; 2]) -> Result<In
     })
 }
 
+/// The channel of a mapping slot: 0 is the local detector, 1 the remote one.
+fn slot_channel(slot: usize) -> Channel {
+    if slot == 0 {
+        Channel::Local
+    } else {
+        Channel::Remote
+    }
+}
+
 type States = Vec<(LinkId, Vec<LinkStateRecord>)>;
 
 /// The batches of every input, in publishing order (by end edge, then input order), and the
@@ -347,11 +356,7 @@ fn schedule(
                     end_ps: end,
                     declared_end_ps: c.end_ps,
                     input: k,
-                    channel: if slot == 0 {
-                        Channel::Local
-                    } else {
-                        Channel::Remote
-                    },
+                    channel: slot_channel(slot),
                     what: Source::Chunk {
                         index: i,
                         epoch: c.span.epoch,
@@ -387,11 +392,7 @@ fn schedule(
                         end_ps: end,
                         declared_end_ps: end,
                         input: k,
-                        channel: if slot == 0 {
-                            Channel::Local
-                        } else {
-                            Channel::Remote
-                        },
+                        channel: slot_channel(slot),
                         what: Source::Range {
                             lo,
                             hi,

@@ -1,6 +1,6 @@
 //! `skyclock paper`: the paper's tables next to skyclock's computed values.
 //!
-//! The reference column holds the values of ../shared/docs/model.md section 6 (from
+//! The reference column holds the values of docs/model.md section 6 (from
 //! arXiv:2311.11155), and nothing else: every skyclock number is computed from the model.
 
 use anyhow::Result;

@@ -1,77 +1,128 @@
-//! The truth can't leak (issue 3): the correlation core must not depend, directly or through
-//! anything else, on the sky model or the photon emulator, so that its estimates come from the
-//! timestamps alone. Read from `cargo metadata`'s resolved dependency graph, normal, build and
-//! dev dependencies alike.
+//! The truth can't leak (issue 3): the receiving side must not depend, directly or through
+//! anything else, on the sky model, the photon emulator, the experiments or the world-side
+//! library, so that its estimates come from the timestamps alone.
+//!
+//! The graph is read from the committed `Cargo.lock`, which every build checks with `--locked`.
+//! The lockfile records every package's dependencies of every kind (normal, build, and for
+//! workspace members dev) and for every target platform, so the walk below sees a superset of
+//! what any build links: nothing can reach a forbidden crate without showing up here. Reading
+//! the file needs neither the network nor a filled cargo cache (issue 9: `cargo metadata` in
+//! offline mode failed on a fresh machine, because it wants the manifests of crates that a
+//! Linux build never downloads).
 
 use std::collections::{HashMap, HashSet};
-use std::process::Command;
+
+/// One `[[package]]` of the lockfile: its name, version and dependency entries.
+struct Package {
+    name: String,
+    version: String,
+    deps: Vec<String>,
+}
+
+fn lockfile() -> Vec<Package> {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../Cargo.lock");
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("read {path}: {e}"));
+    let lock: toml::Table = text.parse().unwrap_or_else(|e| panic!("parse {path}: {e}"));
+    lock["package"]
+        .as_array()
+        .expect("Cargo.lock has [[package]] entries")
+        .iter()
+        .map(|p| Package {
+            name: p["name"].as_str().expect("package name").to_owned(),
+            version: p["version"].as_str().expect("package version").to_owned(),
+            deps: p
+                .get("dependencies")
+                .and_then(|d| d.as_array())
+                .map(|d| {
+                    d.iter()
+                        .map(|e| e.as_str().expect("dependency entry").to_owned())
+                        .collect()
+                })
+                .unwrap_or_default(),
+        })
+        .collect()
+}
+
+/// The index of the package that a lockfile dependency entry names. An entry is `name` when
+/// only one version of that name is locked, and `name version` or `name version (source)`
+/// otherwise.
+fn resolve(packages: &[Package], by_name: &HashMap<&str, Vec<usize>>, entry: &str) -> usize {
+    let mut words = entry.split_whitespace();
+    let name = words.next().expect("dependency name");
+    let candidates = by_name
+        .get(name)
+        .unwrap_or_else(|| panic!("{entry} is locked"));
+    match words.next() {
+        None => {
+            assert_eq!(candidates.len(), 1, "{entry} names one package");
+            candidates[0]
+        }
+        Some(version) => *candidates
+            .iter()
+            .find(|&&i| packages[i].version == version)
+            .unwrap_or_else(|| panic!("{entry} is locked")),
+    }
+}
+
+/// Every package name reachable from `root` (inclusive).
+fn reachable(packages: &[Package], root: &str) -> HashSet<String> {
+    let mut by_name: HashMap<&str, Vec<usize>> = HashMap::new();
+    for (i, p) in packages.iter().enumerate() {
+        by_name.entry(p.name.as_str()).or_default().push(i);
+    }
+    let start = resolve(packages, &by_name, root);
+    let mut seen = HashSet::new();
+    let mut stack = vec![start];
+    while let Some(i) = stack.pop() {
+        if seen.insert(i) {
+            stack.extend(
+                packages[i]
+                    .deps
+                    .iter()
+                    .map(|e| resolve(packages, &by_name, e)),
+            );
+        }
+    }
+    seen.into_iter().map(|i| packages[i].name.clone()).collect()
+}
+
+/// The crates that hold or make the truth.
+const FORBIDDEN: [&str; 4] = [
+    "skyclock-sky",
+    "skyclock-photons",
+    "skyclock-experiments",
+    "skyclock-world",
+];
 
 #[test]
 fn the_receiving_side_depends_on_neither_sky_nor_photons() {
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let out = Command::new(cargo)
-        .args(["metadata", "--format-version", "1", "--locked", "--offline"])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("run cargo metadata");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).expect("metadata JSON");
-    let name_of: HashMap<&str, &str> = meta["packages"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|p| (p["id"].as_str().unwrap(), p["name"].as_str().unwrap()))
-        .collect();
-    let nodes: HashMap<&str, Vec<&str>> = meta["resolve"]["nodes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|n| {
-            let deps = n["deps"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|d| d["pkg"].as_str().unwrap())
-                .collect();
-            (n["id"].as_str().unwrap(), deps)
-        })
-        .collect();
+    let packages = lockfile();
     // Every crate on the receiving side: the correlation core, the pipeline library and the
-    // correlator service. None may reach the sky model, the emulator, the experiments (which
-    // hold the truth) or the world-side services' library.
+    // correlator service.
     for receiver in [
         "skyclock-correlate",
         "skyclock-pipeline",
         "skyclock-correlator",
     ] {
-        let start = name_of
-            .iter()
-            .find(|(_, n)| **n == receiver)
-            .map(|(id, _)| *id)
-            .unwrap_or_else(|| panic!("{receiver} in the workspace"));
-        let mut seen = HashSet::new();
-        let mut stack = vec![start];
-        while let Some(id) = stack.pop() {
-            if seen.insert(id) {
-                stack.extend(nodes.get(id).into_iter().flatten().copied());
-            }
-        }
-        let names: HashSet<&str> = seen.iter().map(|id| name_of[id]).collect();
+        let names = reachable(&packages, receiver);
+        // The walk must really follow edges: each receiver uses the FFT crate indirectly.
         assert!(
-            names.contains("realfft"),
-            "the walk from {receiver} found the FFT crate: {names:?}"
+            names.contains("realfft") && names.contains("rustfft"),
+            "the walk from {receiver} found the FFT crates: {names:?}"
         );
-        for forbidden in [
-            "skyclock-sky",
-            "skyclock-photons",
-            "skyclock-experiments",
-            "skyclock-world",
-        ] {
+        for forbidden in FORBIDDEN {
             assert!(!names.contains(forbidden), "{receiver} reaches {forbidden}");
         }
     }
+}
+
+/// The walk is able to see a leak: the experiments reach both the sky model and the emulator,
+/// and the source service (world side) reaches the world library.
+#[test]
+fn the_walk_finds_the_truth_where_it_is() {
+    let packages = lockfile();
+    let experiments = reachable(&packages, "skyclock-experiments");
+    assert!(experiments.contains("skyclock-sky") && experiments.contains("skyclock-photons"));
+    let source = reachable(&packages, "skyclock-source");
+    assert!(source.contains("skyclock-world"), "{source:?}");
 }

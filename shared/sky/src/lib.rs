@@ -1,5 +1,5 @@
 //! The sky model of skyclock: constellations, ground stations, links, precision, sync traces,
-//! figures of merit and precision shadows, as `../shared/docs/model.md` sections 2 to 5 specify.
+//! figures of merit and precision shadows, as `docs/model.md` sections 2 to 5 specify.
 //!
 //! The crate is sans-IO and deterministic: time is always an argument, nothing reads a clock, a
 //! file or the network. It must never depend on the photon emulation, the correlator or the wire

@@ -1,7 +1,7 @@
 //! Scenarios: every parameter of the sky model, named, documented, defaulted and range-checked.
 //!
 //! A scenario is a TOML document. Every field has a default (the paper profile of
-//! `../shared/docs/model.md`), so an empty file is the paper's single-orbit set-up with the
+//! `docs/model.md`), so an empty file is the paper's single-orbit set-up with the
 //! 13 catalogue cities. Unknown fields are rejected, so that a typo never silently falls back to a
 //! default, and every value is checked against its allowed range by [`Scenario::validate`].
 

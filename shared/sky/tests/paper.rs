@@ -1,4 +1,4 @@
-//! The numbers of ../shared/docs/model.md section 6 (arXiv:2311.11155 Tables 1 and 2),
+//! The numbers of docs/model.md section 6 (arXiv:2311.11155 Tables 1 and 2),
 //! reproduced from the model within model.md's tolerances: precision +-0.1, gap +-10 min,
 //! fraction +-2 points.
 

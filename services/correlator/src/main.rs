@@ -26,7 +26,7 @@ use skyclock_pipeline::sequence::Arrival;
 use skyclock_plots::estimates::{
     estimates_png, no_fit_png, ClockModel, Estimate, Estimates, State,
 };
-use skyclock_service::{iox, main_with, parse_link_ids, RunSubscriptions};
+use skyclock_service::{iox, main_with, parse_link_ids, IdleWatch, RunSubscriptions};
 use skyclock_wire::clock::monotonic_ns;
 use skyclock_wire::ports::{
     create_node, message_publisher, open_message_service, open_wakeup_service, DiscardCounter, Ipc,
@@ -82,6 +82,11 @@ struct Args {
     /// done) and everything received is processed.
     #[arg(long)]
     exit_when_idle: bool,
+    /// With --exit-when-idle: how long a stream may go without any publisher, having had no
+    /// data, before it is given up (a source that never started or died before its first
+    /// batch), s.
+    #[arg(long, default_value_t = 30.0)]
+    idle_grace_s: f64,
 }
 
 /// What the receiving thread hands to the correlating thread.
@@ -119,6 +124,9 @@ struct LinkResult {
     locked_series: Vec<(u64, f64)>,
     /// Every estimate's time, status, delta and sigma, for the figure at exit.
     timeline: Vec<Estimate>,
+    /// Predicted link states received for this link (0: no range-rate prior and no
+    /// non-reciprocity correction was applied).
+    states: u64,
 }
 
 /// Messages the receiving thread may queue for the correlating thread before it blocks.
@@ -145,7 +153,7 @@ fn run(args: Args) -> Result<()> {
     std::fs::create_dir_all(&args.out_dir)
         .with_context(|| format!("create {}", args.out_dir.display()))?;
     let node = create_node(
-        &format!("skyclock-correlator-{run_id}"),
+        &names::node("skyclock-correlator", &run_id, &[])?,
         SignalHandlingMode::HandleTerminationRequests,
     )?;
     let subs = RunSubscriptions::open(&node, &run_id, &link_ids, !args.busy_poll)?;
@@ -201,6 +209,11 @@ fn run(args: Args) -> Result<()> {
     let mut last_check = Instant::now();
     let mut spins = 0u64;
     let mut stop_reason = "signal";
+    let mut idle = IdleWatch::new(
+        subs.ports.len(),
+        Duration::from_secs_f64(args.idle_grace_s),
+        Instant::now(),
+    );
     loop {
         if args.busy_poll {
             spins += 1;
@@ -215,10 +228,20 @@ fn run(args: Args) -> Result<()> {
             last_check = Instant::now();
             // Frees the slots of dead sources (kill -9), so that their services can go.
             node.try_cleanup_dead_nodes();
-            let done = subs.producers_done(|i| received[i] > 0);
-            if args.exit_when_idle && done {
-                stop_reason = "sources done";
-                break;
+            if args.exit_when_idle {
+                if let Some(silent) =
+                    subs.producers_done(&mut idle, Instant::now(), |i| received[i] > 0)
+                {
+                    for i in silent {
+                        let p = &subs.ports[i];
+                        warn!(
+                            "stream {}/{} of link {} never had a publisher with data within --idle-grace-s {} s",
+                            p.party.name(), p.channel.name(), args.links[p.link], args.idle_grace_s
+                        );
+                    }
+                    stop_reason = "sources done";
+                    break;
+                }
             }
         }
     }
@@ -294,7 +317,7 @@ fn correlate(
 ) -> Result<(Vec<LinkResult>, Latencies)> {
     // Its own node: iceoryx2 ports stay on the thread that made them.
     let node = create_node(
-        &format!("skyclock-correlator-{run_id}-out"),
+        &names::node("skyclock-correlator", &run_id, &["out"])?,
         SignalHandlingMode::Disabled,
     )?;
     let discards = DiscardCounter::default();
@@ -325,6 +348,7 @@ fn correlate(
                 estimates: 0,
                 locked: 0,
                 locked_series: Vec::new(),
+                states: 0,
                 timeline: Vec::new(),
             },
             publisher,
@@ -354,6 +378,7 @@ fn correlate(
                     };
                     if sample.range_rate_mps.is_finite() && sample.nonreciprocity_ps.is_finite() {
                         l.r.feed.push_state(sample);
+                        l.r.states += 1;
                     }
                 }
             }
@@ -567,6 +592,12 @@ fn print_summary<'a>(links: impl IntoIterator<Item = &'a LinkResult>, lat: &Late
             l.estimates,
             l.locked
         );
+        if l.states == 0 {
+            warn!(
+                link = %l.id,
+                "no predicted link states: no range-rate prior, and no non-reciprocity correction"
+            );
+        }
     }
     for line in lat.summary().lines() {
         info!("{line}");
@@ -647,6 +678,12 @@ fn write_report(path: &Path, links: &[LinkResult], lat: &Latencies, args: &Args)
                 "rejected": f.rejected(),
                 "gaps": gaps,
                 "streams": streams,
+                "predicted_states": l.states,
+                "predictions": if !args.no_aux && l.states > 0 {
+                    if args.no_nonreciprocity_correction { "range_rate" } else { "range_rate_and_nonreciprocity" }
+                } else {
+                    "none"
+                },
             })
         })
         .collect();

@@ -125,16 +125,14 @@ fn query(a: &QueryArgs) -> Result<()> {
     };
     use skyclock_wire::qos::{EventQos, RequestResponseQos};
     use skyclock_wire::{LinkStateQuery, QueryStatus};
-    if !(a.at_s >= 0.0 && a.at_s < 1.8e7) {
-        bail!("--at-s {}: expected a sim time from 0 to 1.8e7 s", a.at_s);
-    }
+    let sim_time_ps = skyclock_wire::simtime::sim_time_ps(a.at_s).context("--at-s")?;
     if a.format != "text" && a.format != "json" {
         bail!("--format {:?}: expected text or json", a.format);
     }
     let run = RunId::new(&a.run_id).context("--run-id")?;
     let link = LinkId::new(&a.link).context("--link")?;
     let node = create_node(
-        &format!("skyclock-ctl-query-{run}"),
+        &names::node("skyclock-ctl-query", &run, &[])?,
         SignalHandlingMode::HandleTerminationRequests,
     )?;
     let name = names::link_state_query(&run)?;
@@ -147,7 +145,6 @@ fn query(a: &QueryArgs) -> Result<()> {
         .notifier_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("create notifier: {e:?}"))?;
-    let sim_time_ps = (a.at_s * 1e12).round() as u64;
     let pending = client
         .send_copy(LinkStateQuery {
             link_id: link,
@@ -239,7 +236,7 @@ fn report_leftovers(left: &[String]) {
 /// The run's services (publish-subscribe and event) and nodes that exist.
 fn leftovers(a: &RunArgs) -> Result<Vec<String>> {
     let run = RunId::new(&a.run_id).context("--run-id")?;
-    let mut all = vec![names::link_state(&run)?];
+    let mut all = vec![names::link_state(&run)?, names::link_state_query(&run)?];
     for l in &a.links {
         let link = LinkId::new(l).context("--links")?;
         for &p in Party::ALL {
@@ -255,6 +252,7 @@ fn leftovers(a: &RunArgs) -> Result<Vec<String>> {
         let sn = service_name(&name)?;
         for (pattern, what) in [
             (MessagingPattern::PublishSubscribe, "publish-subscribe"),
+            (MessagingPattern::RequestResponse, "request-response"),
             (MessagingPattern::Event, "event"),
         ] {
             let exists = Ipc::does_exist(&sn, Config::global_config(), pattern)
@@ -264,9 +262,9 @@ fn leftovers(a: &RunArgs) -> Result<Vec<String>> {
             }
         }
     }
-    // Node names end in `-<run>` or hold `-<run>-` (see the services): match on the dashes, so
-    // that run `x-1` never claims the nodes of run `x-12`.
-    let (tail, inner) = (format!("-{run}"), format!("-{run}-"));
+    // Node names are `<process>@<run>[/...]` (`names::node`), so the run they belong to reads
+    // back without ambiguity.
+    let run_str = run.as_str()?;
     Node::<Ipc>::list(Config::global_config(), |state| {
         let (kind, name) = match &state {
             NodeState::Alive(v) => ("alive", v.details().as_ref().map(|d| d.name().to_string())),
@@ -274,7 +272,7 @@ fn leftovers(a: &RunArgs) -> Result<Vec<String>> {
             NodeState::Inaccessible(_) | NodeState::Undefined(_) => ("unknown", None),
         };
         if let Some(n) = name {
-            if n.ends_with(&tail) || n.contains(&inner) {
+            if names::node_run(&n) == Some(run_str) {
                 left.push(format!("{kind} node {n}"));
             }
         }
@@ -497,6 +495,16 @@ fn summary(a: &SummaryArgs) -> Result<()> {
             obj["batches_received"],
             obj["batches_lost"]
         );
+    }
+    for l in links.iter() {
+        if l["predictions"].as_str() == Some("none") {
+            println!(
+                "note: link {} ran without predicted link states: no range-rate prior and no \
+                 non-reciprocity correction (replay foreign files with --scenario and --link to \
+                 predict them)",
+                l["link"].as_str().unwrap_or("?")
+            );
+        }
     }
     println!("latency (us)      p50        p90        p99      p99.9        max      count");
     for key in ["ipc_ns", "processing_ns", "end_to_end_ns"] {

@@ -19,13 +19,14 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::server::Server;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
+use skyclock_service::{linger, sleep_until_with, wait_once, LingerEnd};
 use skyclock_sky::{link_state, Constellation, LinkState, Scenario};
 use skyclock_wire::ports::{
     create_node, message_publisher, open_message_service, open_query_service, open_wakeup_service,
     query_server, DiscardCounter, Ipc,
 };
 use skyclock_wire::qos::{EventQos, PubSubQos, RequestResponseQos};
+use skyclock_wire::simtime::{sim_time_in_range, sim_time_ps, SimTimeError};
 use skyclock_wire::{
     names, LinkId, LinkStateMsg, LinkStateQuery, LinkStateReply, QueryStatus, RunId,
 };
@@ -76,6 +77,10 @@ struct Args {
     /// that subscriber (counted), ms.
     #[arg(long, default_value_t = 1000)]
     backpressure_deadline_ms: u64,
+    /// After the last state, how long to stay at most for the subscribers to leave (answering
+    /// queries meanwhile), s. Dead subscribers are cleaned up as it waits.
+    #[arg(long, default_value_t = 60.0)]
+    linger_max_s: f64,
 }
 
 /// What answers queries: the world and the served links.
@@ -97,15 +102,18 @@ impl Ephemeris<'_> {
             r.status = QueryStatus::UnknownLink.code();
             return r;
         };
-        let t = q.sim_time_ps as f64 * 1e-12;
-        // The sky model evaluates any finite time; beyond a few years the orbit angles lose
-        // their precision, so such queries are refused.
-        if t > 1e9 {
+        // The wire's one time limit (which `skyclock-ctl query` checks too): a time no
+        // publisher could have stamped is refused.
+        if !sim_time_in_range(q.sim_time_ps) {
             r.status = QueryStatus::BadTime.code();
             return r;
         }
+        let t = q.sim_time_ps as f64 * 1e-12;
         let st = link_state(self.scenario, self.constellation, &l.link, t);
-        r.state = state_msg(l.id, &st, self.scenario.link.nonreciprocity_correction);
+        match state_msg(l.id, &st, self.scenario.link.nonreciprocity_correction) {
+            Ok(m) => r.state = m,
+            Err(_) => r.status = QueryStatus::BadTime.code(),
+        }
         r
     }
 
@@ -129,12 +137,10 @@ impl Ephemeris<'_> {
     }
 
     /// Waits up to `timeout` while answering queries. Returns false on a termination request.
-    fn wait(&self, waitset: &WaitSet<Ipc>, timeout: Duration) -> Result<bool> {
-        let r = waitset
-            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
-            .map_err(|e| anyhow::anyhow!("wait: {e:?}"))?;
+    fn wait(&self, node: &Node<Ipc>, waitset: &WaitSet<Ipc>, timeout: Duration) -> Result<bool> {
+        let go_on = wait_once(node, waitset, timeout)?;
         self.serve()?;
-        Ok(!matches!(r, WaitSetRunResult::TerminationRequest))
+        Ok(go_on)
     }
 }
 
@@ -145,10 +151,14 @@ fn main() {
 /// The wire message of a predicted state. The non-reciprocity is passed only when the
 /// scenario's profile corrects it (model.md section 1): the paper profile's photons fly on
 /// reciprocal light times, so subtracting the exact value there would bias delta by it.
-fn state_msg(link_id: LinkId, st: &LinkState, nonreciprocity_correction: bool) -> LinkStateMsg {
-    LinkStateMsg {
+fn state_msg(
+    link_id: LinkId,
+    st: &LinkState,
+    nonreciprocity_correction: bool,
+) -> Result<LinkStateMsg, SimTimeError> {
+    Ok(LinkStateMsg {
         link_id,
-        sim_time_ps: (st.t_s * 1e12).round() as u64,
+        sim_time_ps: sim_time_ps(st.t_s)?,
         range_m: st.range_m,
         range_rate_mps: st.range_rate_mps,
         nonreciprocity_ps: if nonreciprocity_correction {
@@ -167,24 +177,20 @@ fn state_msg(link_id: LinkId, st: &LinkState, nonreciprocity_correction: bool) -
         ),
         visible: u8::from(st.visible),
         reserved_0: [0; 7],
-    }
+    })
 }
 
 fn run(args: Args) -> Result<()> {
     let run_id = RunId::new(&args.run_id).context("--run-id")?;
     let scenario = skyclock_world::load_scenario(&args.scenario)?;
     let constellation = Constellation::new(&scenario);
-    let links: Vec<LinkSpec> = args
-        .links
-        .iter()
-        .map(|l| LinkSpec::parse(l, &scenario))
-        .collect::<Result<_>>()?;
+    let links = skyclock_world::parse_links(&args.links, &scenario)?;
     let step = args.step_s.unwrap_or(scenario.time.step_s);
     anyhow::ensure!(step > 0.0 && step.is_finite(), "--step-s must be > 0");
     anyhow::ensure!(args.duration_s > 0.0, "--duration-s must be > 0");
 
     let node = create_node(
-        &format!("skyclock-geometry-{run_id}"),
+        &names::node("skyclock-geometry", &run_id, &[])?,
         SignalHandlingMode::HandleTerminationRequests,
     )?;
     let name = names::link_state(&run_id)?;
@@ -228,7 +234,7 @@ fn run(args: Args) -> Result<()> {
             info!("waiting for {} subscriber(s)", args.expect_subscribers);
             said = true;
         }
-        if !eph.wait(&waitset, Duration::from_millis(10))? {
+        if !eph.wait(&node, &waitset, Duration::from_millis(10))? {
             return Ok(());
         }
     }
@@ -236,26 +242,23 @@ fn run(args: Args) -> Result<()> {
         .update_connections()
         .map_err(|e| anyhow::anyhow!("update connections: {e:?}"))?;
 
-    // States on multiples of the step, from a step before the start (less the lead, which the
-    // sources' A side emulates) to a step past the end plus the lead.
-    let first = ((args.at_s - args.lead_s) / step).floor() as i64 - 1;
-    let last = ((args.at_s + args.duration_s + args.lead_s) / step).ceil() as i64 + 1;
+    let steps = skyclock_world::state_steps(args.at_s, args.duration_s, args.lead_s, step);
+    if args.at_s - args.lead_s - step < 0.0 {
+        info!(
+            "the run starts within the lead plus a step of the epoch: states begin at 0 s, the \
+             earliest sim time the wire carries"
+        );
+    }
     let started = Instant::now();
     let mut sent = 0u64;
     let mut stopped = false;
-    'steps: for k in first..=last {
+    for k in steps {
         let t = k as f64 * step;
         if args.speed == Speed::Real {
             let due = Duration::from_secs_f64((t - args.at_s - args.lead_s).max(0.0));
-            loop {
-                let wait = due.saturating_sub(started.elapsed());
-                if !eph.wait(&waitset, wait.min(Duration::from_millis(100)))? {
-                    stopped = true;
-                    break 'steps;
-                }
-                if wait <= Duration::from_millis(100) {
-                    break;
-                }
+            if !sleep_until_with(started, due, |d| eph.wait(&node, &waitset, d))? {
+                stopped = true;
+                break;
             }
         } else {
             eph.serve()?;
@@ -271,7 +274,7 @@ fn run(args: Args) -> Result<()> {
                     l.id,
                     &st,
                     scenario.link.nonreciprocity_correction,
-                ))
+                )?)
                 .map_err(|e| anyhow::anyhow!("send link state: {e:?}"))?;
             sent += 1;
         }
@@ -279,16 +282,23 @@ fn run(args: Args) -> Result<()> {
             .notify()
             .map_err(|e| anyhow::anyhow!("notify: {e:?}"))?;
     }
-    // Stay until stopped, or until the subscribers are gone: a publisher that leaves at once
-    // could take undelivered states with it.
+    // Stay until stopped, or until the subscribers are gone (at most --linger-max-s): a
+    // publisher that leaves at once could take undelivered states with it.
     if !stopped {
         info!(
-            "all {sent} states published; answering queries until the subscribers leave or a signal"
+            "all {sent} states published; answering queries until the subscribers leave (at most {} s) or a signal",
+            args.linger_max_s
         );
-        while service.dynamic_config().number_of_subscribers() > 0 {
-            if !eph.wait(&waitset, Duration::from_millis(100))? {
-                break;
-            }
+        let end = linger(
+            || service.dynamic_config().number_of_subscribers(),
+            Duration::from_secs_f64(args.linger_max_s),
+            |d| eph.wait(&node, &waitset, d),
+        )?;
+        if end == LingerEnd::CapReached {
+            warn!(
+                "subscribers still there after --linger-max-s {} s; leaving",
+                args.linger_max_s
+            );
         }
     }
     info!(

@@ -38,7 +38,7 @@ use iceoryx2::prelude::*;
 use serde_json::{json, Value};
 use skyclock_pipeline::convert::link_state_record;
 use skyclock_pipeline::sequence::{Arrival, Gap, StreamSeq};
-use skyclock_service::{iox, main_with, parse_link_ids, RunSubscriptions};
+use skyclock_service::{iox, main_with, parse_link_ids, IdleWatch, RunSubscriptions};
 use skyclock_timetags::native::{self, StreamSpan, TimestampChunk};
 use skyclock_wire::ports::{create_node, Ipc};
 use skyclock_wire::{BatchHeader, Channel, LinkId, LinkStateMsg, Party, RunId};
@@ -97,6 +97,11 @@ struct Args {
     /// done) and everything received is written.
     #[arg(long)]
     exit_when_idle: bool,
+    /// With --exit-when-idle: how long a stream may go without any publisher, having had no
+    /// data, before it is given up (a source that never started or died before its first
+    /// batch), s.
+    #[arg(long, default_value_t = 30.0)]
+    idle_grace_s: f64,
 }
 
 /// One party's open recording.
@@ -342,6 +347,11 @@ fn run(args: Args) -> Result<()> {
     let mut last_sync = Instant::now();
     let fsync_every = Duration::from_millis(args.fsync_interval_ms.max(1));
     let mut stop_reason = "signal";
+    let mut idle = IdleWatch::new(
+        subs.ports.len(),
+        Duration::from_secs_f64(args.idle_grace_s),
+        Instant::now(),
+    );
     loop {
         if !subs.wait(&node, &waitset, Duration::from_millis(100))? {
             break;
@@ -354,10 +364,20 @@ fn run(args: Args) -> Result<()> {
         if n == 0 && last_check.elapsed() >= Duration::from_millis(100) {
             last_check = Instant::now();
             node.try_cleanup_dead_nodes();
-            let done = subs.producers_done(|i| rec.counts[i].seq.received() > 0);
-            if args.exit_when_idle && done {
-                stop_reason = "sources done";
-                break;
+            if args.exit_when_idle {
+                if let Some(silent) = subs.producers_done(&mut idle, Instant::now(), |i| {
+                    rec.counts[i].seq.received() > 0
+                }) {
+                    for i in silent {
+                        let p = &subs.ports[i];
+                        warn!(
+                            "stream {}/{} of link {} never had a publisher with data within --idle-grace-s {} s",
+                            p.party.name(), p.channel.name(), args.links[p.link], args.idle_grace_s
+                        );
+                    }
+                    stop_reason = "sources done";
+                    break;
+                }
             }
         }
     }

@@ -17,6 +17,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use skyclock_photons::{truth_at, Batch, Emulator, LinkConfig, Side};
+use skyclock_service::sleep_until;
 use skyclock_sky::{Link, SatId, Station};
 use skyclock_wire::ports::{
     batch_publisher, create_node, message_publisher, open_batch_service, open_message_service,
@@ -168,7 +169,11 @@ fn run(args: Args) -> Result<()> {
     emulator.check_start(args.at_s - plan.lead_ps as f64 * 1e-12)?;
 
     let node = create_node(
-        &format!("skyclock-source-{run_id}-{link_id}-{party}"),
+        &names::node(
+            "skyclock-source",
+            &run_id,
+            &[&link_id.to_string(), party.name()],
+        )?,
         SignalHandlingMode::HandleTerminationRequests,
     )?;
     let discards = DiscardCounter::default();
@@ -267,22 +272,12 @@ fn run(args: Args) -> Result<()> {
     let mut stopped = false;
     for (start, end) in plan.batches() {
         emulator.batch_into(start, end, &mut batch)?;
-        let release = Duration::from_nanos(plan.release_ps(end) / 1000);
-        loop {
-            let wait = match args.speed {
-                Speed::Real => release.saturating_sub(started.elapsed()),
-                Speed::Max => Duration::ZERO,
-            };
-            // Sleeps in slices, so that a signal is noticed within one.
-            if node.wait(wait.min(Duration::from_millis(100))).is_err() {
-                stopped = true;
-                break;
-            }
-            if wait.is_zero() || wait <= Duration::from_millis(100) {
-                break;
-            }
-        }
-        if stopped {
+        let release = match args.speed {
+            Speed::Real => Duration::from_nanos(plan.release_ps(end) / 1000),
+            Speed::Max => Duration::ZERO,
+        };
+        if !sleep_until(&node, started, release) {
+            stopped = true;
             break;
         }
         for s in &mut streams {

@@ -2,7 +2,8 @@
 //! evaluate the world (the sky model, the photon emulator, the nodes' clocks); the correlator
 //! never does, and must not depend on this crate.
 //!
-//! - [`load_scenario`] and [`LinkSpec`]: the scenario and the links, from the command line.
+//! - [`load_scenario`], [`LinkSpec`] and [`parse_links`]: the scenario and the links, from the
+//!   command line; [`state_steps`]: the grid of the geometry service's states.
 //! - [`plan`]: a source's batch edges, its lead and its pacing, and the truth grid.
 //!
 //! ```
@@ -78,9 +79,62 @@ impl LinkSpec {
     }
 }
 
+/// Parses every `--link ID=A~B` of a command line ([`LinkSpec::parse`]); an id given twice is
+/// refused, since every service name of a link holds its id.
+pub fn parse_links(texts: &[String], s: &Scenario) -> Result<Vec<LinkSpec>> {
+    let mut out: Vec<LinkSpec> = Vec::with_capacity(texts.len());
+    for t in texts {
+        let spec = LinkSpec::parse(t, s)?;
+        if let Some(first) = out.iter().find(|l| l.id == spec.id) {
+            bail!(
+                "link {t:?}: id {} is already the id of link {}; every link needs its own id",
+                spec.id,
+                first.link.name()
+            );
+        }
+        out.push(spec);
+    }
+    Ok(out)
+}
+
+/// The indices `k` of the states a geometry service publishes at `k * step_s` for a run from
+/// `at_s` for `duration_s`, s: from a step before the start less the lead (the time the
+/// sources' A side emulates ahead) to a step past the end plus the lead, so that every time of
+/// the run lies between two states. Indices before the epoch are left out: the wire carries no
+/// sim time below 0 ([`skyclock_wire::simtime`]), and no photon of the run is tagged there.
+pub fn state_steps(
+    at_s: f64,
+    duration_s: f64,
+    lead_s: f64,
+    step_s: f64,
+) -> std::ops::RangeInclusive<i64> {
+    let first = ((at_s - lead_s) / step_s).floor() as i64 - 1;
+    let last = ((at_s + duration_s + lead_s) / step_s).ceil() as i64 + 1;
+    first.max(0)..=last
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_link_id_given_twice_is_refused() {
+        let s = Scenario::builtin("single-orbit").unwrap();
+        let two = ["a=New York~0:3".to_owned(), "b=Montreal~0:3".to_owned()];
+        assert_eq!(parse_links(&two, &s).unwrap().len(), 2);
+        let dup = ["a=New York~0:3".to_owned(), "a=Montreal~0:4".to_owned()];
+        let e = parse_links(&dup, &s).unwrap_err().to_string();
+        assert!(e.contains("id a is already"), "{e}");
+    }
+
+    #[test]
+    fn states_cover_the_run_and_never_precede_the_epoch() {
+        // 16 075 s for 20 s, lead 2 s, step 1 s: 16 072 (a step before 16 073) to 16 098.
+        assert_eq!(state_steps(16_075.0, 20.0, 2.0, 1.0), 16_072..=16_098);
+        // A start within the lead of the epoch: the first state is the epoch's, not k = -3.
+        assert_eq!(state_steps(0.5, 1.0, 2.0, 1.0), 0..=5);
+        assert_eq!(*state_steps(0.0, 1.0, 0.0, 1.0).start(), 0);
+    }
 
     #[test]
     fn link_specs_parse_ground_and_sat_links() {

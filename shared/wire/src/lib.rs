@@ -27,6 +27,7 @@ pub mod msg;
 pub mod names;
 pub mod ports;
 pub mod qos;
+pub mod simtime;
 
 pub use error::{CodeError, NameError, PortError};
 pub use ids::{validate_id, Channel, Label, LinkId, Party, RunId, LABEL_CAPACITY};

@@ -84,6 +84,27 @@ pub fn truth(run: &RunId, link: &LinkId) -> Result<String, NameError> {
     ))
 }
 
+/// The iceoryx2 node name of a skyclock process in a run: `<process>@<run>`, or
+/// `<process>@<run>/<detail>/...` when one process kind runs several times in a run (a source
+/// per link and party). Ids cannot hold `@` or `/`, so [`node_run`] reads the run back without
+/// ambiguity: run `x` never claims the nodes of run `y-x` or `x-1`.
+pub fn node(process: &str, run: &RunId, detail: &[&str]) -> Result<String, NameError> {
+    let mut name = format!("{process}@{}", id_str("run id", run.as_str())?);
+    for d in detail {
+        name.push('/');
+        name.push_str(d);
+    }
+    Ok(name)
+}
+
+/// The run id of a node name built by [`node`], or `None` for any other name.
+pub fn node_run(node_name: &str) -> Option<&str> {
+    let (_, rest) = node_name.split_once('@')?;
+    let run = rest.split('/').next()?;
+    crate::validate_id("run id", run).ok()?;
+    Some(run)
+}
+
 /// Converts a built name into iceoryx2's [`ServiceName`].
 pub fn service_name(name: &str) -> Result<ServiceName, NameError> {
     ServiceName::new(name).map_err(|e| NameError::Rejected {
@@ -103,6 +124,23 @@ mod tests {
 
     fn link() -> LinkId {
         LinkId::new("gs0-sat12").unwrap()
+    }
+
+    #[test]
+    fn node_names_belong_to_exactly_one_run() {
+        let x = RunId::new("x").unwrap();
+        let y_x = RunId::new("y-x").unwrap();
+        let x_1 = RunId::new("x-1").unwrap();
+        let a = node("skyclock-source", &y_x, &["ny-0-3", "a"]).unwrap();
+        assert_eq!(a, "skyclock-source@y-x/ny-0-3/a");
+        assert_eq!(node_run(&a), Some("y-x"));
+        let b = node("skyclock-geometry", &x_1, &[]).unwrap();
+        assert_eq!(node_run(&b), Some("x-1"));
+        let c = node("skyclock-geometry", &x, &[]).unwrap();
+        assert_eq!(node_run(&c), Some(x.as_str().unwrap()));
+        // The old scheme's names, and foreign ones, belong to no run.
+        assert_eq!(node_run("skyclock-geometry-x"), None);
+        assert_eq!(node_run("iox2-something"), None);
     }
 
     #[test]

@@ -24,7 +24,7 @@ const MODEL: RGBColor = RGBColor(60, 60, 60);
 /// The shading of each non-locked state: light, so that the grid shows through the gaps.
 const SHADES: [(State, &str, RGBColor); 3] = [
     (State::Searching, "searching", RGBColor(222, 222, 222)),
-    (State::Lost, "lost", RGBColor(255, 221, 160)),
+    (State::Lost, "lock lost", RGBColor(255, 221, 160)),
     (State::Failed, "failed", RGBColor(255, 190, 190)),
 ];
 
@@ -185,7 +185,7 @@ pub fn estimates_png(path: &Path, est: &Estimates, model: &ClockModel) -> Result
             caption: None,
             y_scale: YScale::LogIfWide,
             layers: vec![Layer::Points {
-                label: "sigma_ps".to_owned(),
+                label: "sigma of delta".to_owned(),
                 color: SIGMA,
                 points: sigmas,
             }],
@@ -206,7 +206,7 @@ pub fn no_fit_png(
 ) -> Result<(), PlotError> {
     let count = |s: State| est.estimates.iter().filter(|e| e.state == s).count();
     let counts = format!(
-        "{} estimates: {} locked, {} searching, {} lost, {} failed",
+        "{} estimates: {} locked, {} searching, {} with the lock lost, {} failed",
         est.estimates.len(),
         count(State::Locked),
         count(State::Searching),
@@ -251,7 +251,7 @@ mod tests {
         assert_eq!(searching.len(), 2);
         assert!((searching[0].0 + 0.05).abs() < 1e-9 && (searching[0].1 - 0.15).abs() < 1e-9);
         assert!((searching[1].0 - 0.35).abs() < 1e-9);
-        assert_eq!(spans("lost").len(), 1);
+        assert_eq!(spans("lock lost").len(), 1);
         assert!(spans("failed").is_empty());
     }
 

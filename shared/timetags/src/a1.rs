@@ -5,9 +5,12 @@
 //! - `t` (bits 63-10) is the time in units of 1/256 ns;
 //! - bits 3-0 are the detector pattern: channel `i` fired when bit `i` is set. An event with
 //!   several bits set is one detection per set bit, all at the same time;
-//! - bit 4 flags a rollover. `t` is already the full 54-bit time, so the reader needs no
-//!   correction: it counts flagged events in [`Counts::rollovers`](crate::Counts) and reads
-//!   their pattern bits like any other event's;
+//! - bit 4 flags a rollover event, which marks the tagger's internal time wrap and is not a
+//!   detection. The reader drops flagged events, as S-Fifteen's own qcrypto tools (readevents,
+//!   chopper) do, and counts them in [`Counts::rollovers`](crate::Counts). With
+//!   [`Options::keep_flagged`] it reads their pattern bits like any other event's (still
+//!   counting them); `t` is already the full 54-bit time either way, so no correction is
+//!   applied;
 //! - bits 9-5 carry nothing this crate uses; the reader ignores them and the writer writes 0.
 //!
 //! The [`Variant::Legacy`] files store the same u64 with its two 32-bit halves swapped: the high
@@ -79,33 +82,54 @@ fn encode(event: u64, variant: Variant) -> [u8; EVENT_BYTES] {
     }
 }
 
-/// Reads an a1 file.
+/// How [`read_with`] treats the events it may drop.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Options {
+    /// Read the pattern bits of events with the rollover flag (bit 4) as detections, instead of
+    /// dropping those events (the default). They are counted in
+    /// [`Counts::rollovers`](crate::Counts) either way.
+    pub keep_flagged: bool,
+}
+
+/// Reads an a1 file with the default [`Options`]: events with the rollover flag are dropped
+/// (and counted).
 ///
 /// Fails if the length is not a multiple of 8 (a truncated last event) or if a channel's time
 /// goes backwards.
 pub fn read(data: &[u8], variant: Variant) -> Result<TimeTags, ReadError> {
+    read_with(data, variant, Options::default())
+}
+
+/// Reads an a1 file. Every event is counted once: a flagged event in
+/// [`Counts::rollovers`](crate::Counts) (dropped unless [`Options::keep_flagged`]), an
+/// unflagged event without a detector bit in `empty_records`, any other event as one detection
+/// per set pattern bit.
+///
+/// Fails if the length is not a multiple of 8 (a truncated last event) or if a channel's time
+/// goes backwards (among the events read; a dropped event's time is not checked).
+pub fn read_with(data: &[u8], variant: Variant, options: Options) -> Result<TimeTags, ReadError> {
     let mut out = Collector::new();
-    let mut offset = 0;
-    while offset < data.len() {
+    for offset in (0..data.len()).step_by(EVENT_BYTES) {
         let raw = bytes_at::<EVENT_BYTES>(data, offset).ok_or(ReadError::Truncated {
             offset,
             expected: "an 8-byte a1 event",
         })?;
         let event = decode(raw, variant);
-        let time_ps = t_to_ps(event >> TIME_SHIFT);
         let pattern = event & PATTERN_MASK;
         if event & ROLLOVER_FLAG != 0 {
             out.counts.rollovers += 1;
-        }
-        if pattern == 0 {
+            if !options.keep_flagged {
+                continue;
+            }
+        } else if pattern == 0 {
             out.counts.empty_records += 1;
         }
+        let time_ps = t_to_ps(event >> TIME_SHIFT);
         for channel in 0..=CHANNEL_MAX {
             if pattern & (1 << channel) != 0 {
                 out.detection(channel, time_ps, offset)?;
             }
         }
-        offset += EVENT_BYTES;
     }
     Ok(out.finish())
 }
@@ -217,19 +241,57 @@ mod tests {
         assert!(!tags.channels.contains_key(&2));
     }
 
-    #[test]
-    fn rollover_and_empty_events_are_counted() {
+    /// Two flagged events (one with a detector bit), one empty event, one detection with the
+    /// ignored bits 9-5 set.
+    fn flagged_file() -> Vec<u8> {
         let mut data = Vec::new();
         data.extend(event_bytes(10, ROLLOVER_FLAG, Variant::Standard));
         data.extend(event_bytes(11, ROLLOVER_FLAG | 0b0100, Variant::Standard));
         data.extend(event_bytes(12, 0, Variant::Standard));
-        // Bits 9-5 are ignored.
         data.extend(event_bytes(13, 0b11_1110_0001, Variant::Standard));
-        let tags = read(&data, Variant::Standard).unwrap();
+        data
+    }
+
+    #[test]
+    fn flagged_events_are_dropped_and_counted() {
+        let tags = read(&flagged_file(), Variant::Standard).unwrap();
         assert_eq!(tags.counts.rollovers, 2);
-        assert_eq!(tags.counts.empty_records, 2);
+        assert_eq!(tags.counts.empty_records, 1);
+        // The flagged event's channel-2 bit is not a detection.
+        assert!(!tags.channels.contains_key(&2), "{:?}", tags.channels);
+        assert_eq!(tags.channels[&0], vec![t_to_ps(13)]);
+        assert_eq!(tags.events(), 1);
+    }
+
+    #[test]
+    fn keep_flagged_reads_their_bits_and_still_counts_them() {
+        let keep = Options { keep_flagged: true };
+        let tags = read_with(&flagged_file(), Variant::Standard, keep).unwrap();
+        assert_eq!(tags.counts.rollovers, 2);
+        assert_eq!(tags.counts.empty_records, 1);
         assert_eq!(tags.channels[&2], vec![t_to_ps(11)]);
         assert_eq!(tags.channels[&0], vec![t_to_ps(13)]);
+        assert_eq!(tags.events(), 2);
+    }
+
+    #[test]
+    fn a_dropped_event_is_not_checked_for_order() {
+        // The flagged event is earlier than the detection before it on channel 0: dropped, it
+        // breaks nothing; kept, it is a time going backwards at its own offset.
+        let mut data = Vec::new();
+        data.extend(event_bytes(100, 0b0001, Variant::Standard));
+        data.extend(event_bytes(50, ROLLOVER_FLAG | 0b0001, Variant::Standard));
+        let tags = read(&data, Variant::Standard).unwrap();
+        assert_eq!(tags.channels[&0], vec![t_to_ps(100)]);
+        assert_eq!(
+            read_with(&data, Variant::Standard, Options { keep_flagged: true }),
+            Err(ReadError::TimeWentBackwards {
+                offset: 8,
+                stream: Stream::Channel(0),
+                previous_ps: t_to_ps(100),
+                time_ps: t_to_ps(50),
+            })
+        );
     }
 
     #[test]

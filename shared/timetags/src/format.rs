@@ -13,6 +13,13 @@ use std::str::FromStr;
 
 use crate::{a1, csv, native, ptu, ReadError, TimeTags, WriteError};
 
+/// What a reader may drop, for [`Format::read_with`]. The default is each reader's default.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ReadOptions {
+    /// The a1 reader's options (whether events flagged as rollovers are read).
+    pub a1: a1::Options,
+}
+
 /// A time-tag file format.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Format {
@@ -30,7 +37,8 @@ pub enum Format {
 
 /// What a user may name, and what the names mean, for `--help` texts.
 pub const FORMAT_HELP: &str = "Formats: a1 (S-Fifteen/qcrypto, 8-byte events in 1/256 ns, \
-    channels 0-3, extension .a1), a1-legacy (a1 with the 32-bit halves swapped; never detected), \
+    channels 0-3, extension .a1; events flagged as rollovers, bit 4, are dropped and counted \
+    unless --keep-flagged-a1), a1-legacy (a1 with the 32-bit halves swapped; never detected), \
     ptu (PicoQuant T2, magic PQTTTR, extension .ptu), native (skyclock recordings, magic \
     SKYCLOCK, extension .skyc), csv (channel,timestamp_ps lines, extension .csv). Without \
     a format named, a file's format is detected from its magic bytes, then its extension; .dat \
@@ -86,11 +94,16 @@ impl Format {
         Format::from_magic(data).or_else(|| ext.and_then(Format::from_extension))
     }
 
-    /// Reads `data` in this format.
+    /// Reads `data` in this format, with the default [`ReadOptions`].
     pub fn read(self, data: &[u8]) -> Result<TimeTags, ReadError> {
+        self.read_with(data, ReadOptions::default())
+    }
+
+    /// Reads `data` in this format, with `options` (which only the a1 formats use).
+    pub fn read_with(self, data: &[u8], options: ReadOptions) -> Result<TimeTags, ReadError> {
         match self {
-            Format::A1 => a1::read(data, a1::Variant::Standard),
-            Format::A1Legacy => a1::read(data, a1::Variant::Legacy),
+            Format::A1 => a1::read_with(data, a1::Variant::Standard, options.a1),
+            Format::A1Legacy => a1::read_with(data, a1::Variant::Legacy, options.a1),
             Format::Ptu => ptu::read(data),
             Format::Native => native::read(data),
             Format::Csv => csv::read(data),
@@ -161,6 +174,26 @@ mod tests {
         assert_eq!(Format::detect(&[0; 16], Some("skyc")), Some(Format::Native));
         assert_eq!(Format::detect(&[0; 16], Some("A1")), Some(Format::A1));
         assert_eq!(Format::detect(&[0; 16], Some("dat")), None);
+    }
+
+    #[test]
+    fn read_with_passes_the_a1_options() {
+        // One event at t = 256 (1000 ps) on channel 1, with the rollover flag.
+        let flagged = ((256u64 << 10) | 0x10 | 0b0010).to_le_bytes();
+        let keep = ReadOptions {
+            a1: a1::Options { keep_flagged: true },
+        };
+        for f in [Format::A1, Format::A1Legacy] {
+            let bytes = match f {
+                Format::A1Legacy => [&flagged[4..], &flagged[..4]].concat(),
+                _ => flagged.to_vec(),
+            };
+            let dropped = f.read(&bytes).unwrap();
+            assert_eq!((dropped.events(), dropped.counts.rollovers), (0, 1), "{f}");
+            let kept = f.read_with(&bytes, keep).unwrap();
+            assert_eq!(kept.channels[&1], vec![1000], "{f}");
+            assert_eq!(kept.counts.rollovers, 1, "{f}");
+        }
     }
 
     #[test]

@@ -70,15 +70,31 @@ fn check_a1(data: &[u8], variant: a1_format::Variant) -> Result<TimeTags, ReadEr
     let records = data.len() / 8;
     let c = tags.counts;
     assert!(
-        c.rollovers as usize <= records && c.empty_records as usize <= records,
-        "a1: {c:?} for {records} records"
+        c.rollovers + c.empty_records <= records as u64,
+        "a1: {c:?} counts an event twice ({records} records)"
     );
-    let firing = records - c.empty_records as usize;
+    let firing = records - c.empty_records as usize - c.rollovers as usize;
     assert!(
         (firing..=4 * firing).contains(&tags.events()),
-        "a1: {} detections from {firing} events with detector bits",
+        "a1: {} detections from {firing} unflagged events with detector bits",
         tags.events()
     );
+    // Keeping the flagged events adds their detections and changes no count (or fails on a
+    // time going backwards among them).
+    let keep = a1_format::Options { keep_flagged: true };
+    if let Ok(kept) = a1_format::read_with(data, variant, keep) {
+        assert_eq!(
+            kept.counts, c,
+            "a1: keeping flagged events changes the counts"
+        );
+        assert!(
+            (tags.events()..=tags.events() + 4 * c.rollovers as usize).contains(&kept.events()),
+            "a1: {} detections kept against {} dropped with {} flagged events",
+            kept.events(),
+            tags.events(),
+            c.rollovers
+        );
+    }
     assert!(
         tags.channels.keys().all(|&ch| ch <= a1_format::CHANNEL_MAX),
         "a1: channel above {}",

@@ -46,7 +46,7 @@ pub mod ptu;
 use std::collections::BTreeMap;
 
 pub use error::{ReadError, Stream, WriteError};
-pub use format::{Format, UnknownFormat, FORMAT_HELP};
+pub use format::{Format, ReadOptions, UnknownFormat, FORMAT_HELP};
 
 /// Detection times read from a file, grouped per channel.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -70,9 +70,10 @@ pub struct Counts {
     pub overflows: u64,
     /// Marker records (PTU).
     pub markers: u64,
-    /// a1 events with the rollover flag (bit 4) set.
+    /// a1 events with the rollover flag (bit 4) set. The a1 reader drops them unless
+    /// [`a1::Options::keep_flagged`]; counted here either way, and never in `empty_records`.
     pub rollovers: u64,
-    /// a1 events with no detector bit set.
+    /// a1 events without the rollover flag and with no detector bit set.
     pub empty_records: u64,
     /// Stream gaps a native recording noted: runs of batches the recorder never received
     /// (each gap counts once, however many batches it spans).

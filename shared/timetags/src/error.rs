@@ -137,6 +137,16 @@ pub enum ReadError {
         /// The CRC of the data.
         computed: u32,
     },
+    /// Nothing but zero bytes from where a native chunk should start, or from within its
+    /// header, to the end of the input: the zero-filled tail a machine crash leaves. Only the
+    /// recovering reader reports it, as the reason for a dropped tail.
+    #[error("zero-filled tail at byte {offset}: expected a chunk, found only zero bytes from byte {zeros_at} to the end")]
+    ZeroFilled {
+        /// Where the chunk should start.
+        offset: usize,
+        /// Where the zero bytes start (within the chunk's 72-byte header).
+        zeros_at: usize,
+    },
     /// A native chunk kind this reader does not know.
     #[error("unknown native chunk kind {kind} at byte {offset}: expected 1 (timestamps), 2 (link states) or 3 (gap)")]
     UnknownChunkKind {

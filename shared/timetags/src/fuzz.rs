@@ -255,10 +255,20 @@ pub fn native_recovering(data: &[u8]) {
                     ReadError::Truncated { .. }
                         | ReadError::LengthPastEnd { .. }
                         | ReadError::BadCrc { .. }
+                        | ReadError::ZeroFilled { .. }
                 ),
-                "native recovering: dropped a tail for a defect a kill cannot leave: {}",
+                "native recovering: dropped a tail for a defect a kill or a crash cannot leave: {}",
                 tail.error
             );
+            if let ReadError::ZeroFilled { offset, zeros_at } = tail.error {
+                assert!(
+                    offset == tail.offset
+                        && (offset..offset + 72).contains(&zeros_at)
+                        && data[zeros_at..].iter().all(|&b| b == 0),
+                    "native recovering: {} does not hold",
+                    tail.error
+                );
+            }
             check_error("native recovering tail", &tail.error, data);
             tail.offset
         }

@@ -455,9 +455,12 @@ fn pad8(out: &mut Vec<u8>) {
 pub enum Recovery {
     /// Any defect is an error.
     Strict,
-    /// A file that ends inside a chunk, or whose last chunk fails its CRC (a recorder killed
-    /// mid-write), is read up to its last complete chunk; [`Recording::tail`] says what was
-    /// dropped. Defects before the last chunk are still errors.
+    /// A file that ends inside a chunk (a recorder killed mid-write), or in zero bytes from
+    /// where a chunk should start or from within its header (the zero-filled tail a machine
+    /// crash leaves), is read up to its last complete chunk; so is a file whose last complete
+    /// chunk fails its CRC (the chunk before a dropped tail counts as the last).
+    /// [`Recording::tail`] says what was dropped. Defects before the last chunk are still
+    /// errors: zeros followed by any non-zero byte are one.
     LastCompleteChunk,
 }
 
@@ -544,25 +547,36 @@ impl<'a> Recording<'a> {
         };
         let mut at = header_len;
         let mut last_end: BTreeMap<u8, (u64, usize)> = BTreeMap::new();
+        let recovering = recovery == Recovery::LastCompleteChunk;
+        // Where the input's trailing run of zero bytes starts (recovery only).
+        let zeros_from = match recovery {
+            Recovery::LastCompleteChunk => data.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1),
+            Recovery::Strict => data.len(),
+        };
+        // Recovery: whether the chunk header at `at` fails to parse in a way that starts a tail.
+        let starts_tail = |at: usize| {
+            parse_chunk_header(data, at)
+                .err()
+                .is_some_and(|e| tail_error(e, at, zeros_from).is_ok())
+        };
         while at < data.len() {
             let info = match parse_chunk_header(data, at) {
                 Ok(info) => info,
+                Err(e) if !recovering => return Err(e),
                 Err(e) => {
-                    if recovery == Recovery::LastCompleteChunk && is_tail_defect(&e) {
-                        rec.tail = Some(Tail {
-                            offset: at,
-                            bytes: data.len() - at,
-                            error: e,
-                        });
-                        break;
-                    }
-                    return Err(e);
+                    rec.tail = Some(Tail {
+                        offset: at,
+                        bytes: data.len() - at,
+                        error: tail_error(e, at, zeros_from)?,
+                    });
+                    break;
                 }
             };
             let next = at + CHUNK_HEADER_BYTES + info.payload_len;
-            if recovery == Recovery::LastCompleteChunk && next == data.len() {
-                // The last chunk: a kill can leave it complete in length but not in content
-                // only on a crash of the machine; check it here so that recovery drops it.
+            if recovering && (next == data.len() || starts_tail(next)) {
+                // The last chunk, before the end or before a dropped tail: a kill leaves it
+                // complete, but a crash of the machine can leave it complete in length and not in
+                // content (zeroed pages); check it here so that recovery drops it.
                 if let Err(e) = check_crc(data, &info) {
                     rec.tail = Some(Tail {
                         offset: at,
@@ -965,11 +979,24 @@ fn parse_chunk_header(data: &[u8], at: usize) -> Result<ChunkInfo, ReadError> {
 }
 
 /// Defects a recorder killed mid-write can leave at the end of a file.
-fn is_tail_defect(e: &ReadError) -> bool {
-    matches!(
+/// Recovery: whether a chunk header at `at` that fails to parse with `e` starts a tail that may
+/// be dropped, and why (`Ok`), or is a defect (`Err(e)`). A tail is where the input ends inside
+/// the chunk (a kill mid-write), or where only zero bytes follow from within the chunk's header
+/// to the end (`zeros_from`, where the input's trailing zero run starts: a crash's zeroed pages).
+fn tail_error(e: ReadError, at: usize, zeros_from: usize) -> Result<ReadError, ReadError> {
+    if matches!(
         e,
         ReadError::Truncated { .. } | ReadError::LengthPastEnd { .. }
-    )
+    ) {
+        Ok(e)
+    } else if zeros_from < at + CHUNK_HEADER_BYTES {
+        Ok(ReadError::ZeroFilled {
+            offset: at,
+            zeros_at: zeros_from.max(at),
+        })
+    } else {
+        Err(e)
+    }
 }
 
 fn check_crc(data: &[u8], info: &ChunkInfo) -> Result<(), ReadError> {
@@ -1186,6 +1213,126 @@ mod tests {
         for cut in 0..header_len {
             assert!(Recording::open(&bytes[..cut], Recovery::LastCompleteChunk).is_err());
         }
+    }
+
+    /// The recording with `extra` bytes appended.
+    fn with(mut bytes: Vec<u8>, extra: &[u8]) -> Vec<u8> {
+        bytes.extend_from_slice(extra);
+        bytes
+    }
+
+    #[test]
+    fn a_zero_filled_tail_after_the_last_chunk_is_dropped_when_recovering() {
+        let bytes = recording();
+        let full = Recording::open(&bytes, Recovery::Strict).unwrap();
+        // A crash that extended the file by zeroed blocks: 4096 zero bytes, or fewer than a
+        // chunk header (4 and 8 bytes), or a chunk magic followed by zeros.
+        for extra in [vec![0u8; 4096], vec![0; 4], vec![0; 8]] {
+            let data = with(bytes.clone(), &extra);
+            assert!(Recording::open(&data, Recovery::Strict).is_err());
+            let rec = Recording::open(&data, Recovery::LastCompleteChunk).unwrap();
+            assert_eq!(rec.chunks, full.chunks, "{} zeros", extra.len());
+            let tail = rec.tail.clone().unwrap();
+            assert_eq!((tail.offset, tail.bytes), (bytes.len(), extra.len()));
+            assert_eq!(rec.to_time_tags(), full.to_time_tags());
+        }
+        let data = with(bytes.clone(), &[0; 4096]);
+        let rec = Recording::open(&data, Recovery::LastCompleteChunk).unwrap();
+        assert_eq!(
+            rec.tail.unwrap().error,
+            ReadError::ZeroFilled {
+                offset: bytes.len(),
+                zeros_at: bytes.len()
+            }
+        );
+        // A bad magic with only zeros after it: the magic's first bytes reached the disk.
+        let mut magic_only = vec![0u8; 512];
+        magic_only[..2].copy_from_slice(b"SK");
+        let data = with(bytes.clone(), &magic_only);
+        let rec = Recording::open(&data, Recovery::LastCompleteChunk).unwrap();
+        assert_eq!(rec.chunks.len(), full.chunks.len());
+        assert_eq!(rec.tail.unwrap().offset, bytes.len());
+        // The whole magic, then zeros (a kind of 0).
+        magic_only[..4].copy_from_slice(&CHUNK_MAGIC);
+        let data = with(bytes.clone(), &magic_only);
+        let rec = Recording::open(&data, Recovery::LastCompleteChunk).unwrap();
+        assert_eq!(rec.chunks.len(), full.chunks.len());
+        assert_eq!(rec.tail.unwrap().bytes, 512);
+    }
+
+    #[test]
+    fn a_partly_written_chunk_overwritten_by_zeros_is_dropped_when_recovering() {
+        let bytes = recording();
+        let full = Recording::open(&bytes, Recovery::Strict).unwrap();
+        let last = *full.chunks.last().unwrap();
+        // The last chunk's header made it, its payload did not; the file ends in zeros to a
+        // 4 KiB block past it.
+        let mut data = bytes.clone();
+        data[last.offset + CHUNK_HEADER_BYTES..].fill(0);
+        data.resize(bytes.len().next_multiple_of(4096) + 4096, 0);
+        let rec = Recording::open(&data, Recovery::LastCompleteChunk).unwrap();
+        assert_eq!(rec.chunks, full.chunks[..full.chunks.len() - 1]);
+        let tail = rec.tail.clone().unwrap();
+        assert_eq!(
+            (tail.offset, tail.bytes),
+            (last.offset, data.len() - last.offset)
+        );
+        assert!(
+            matches!(tail.error, ReadError::BadCrc { offset, .. } if offset == last.offset + 12)
+        );
+        rec.to_time_tags().unwrap();
+        // Only the first 40 bytes of its header made it.
+        let mut data = bytes.clone();
+        data[last.offset + 40..].fill(0);
+        data.extend_from_slice(&[0; 100]);
+        let rec = Recording::open(&data, Recovery::LastCompleteChunk).unwrap();
+        assert_eq!(rec.chunks, full.chunks[..full.chunks.len() - 1]);
+        let tail = rec.tail.unwrap();
+        assert_eq!(tail.offset, last.offset);
+        assert!(
+            matches!(tail.error, ReadError::ZeroFilled { offset, zeros_at }
+                if offset == last.offset && zeros_at <= last.offset + 40),
+            "{}",
+            tail.error
+        );
+        // The chunk overwritten from its first byte on.
+        let mut data = bytes.clone();
+        data[last.offset..].fill(0);
+        let rec = Recording::open(&data, Recovery::LastCompleteChunk).unwrap();
+        assert_eq!(rec.chunks, full.chunks[..full.chunks.len() - 1]);
+        let tail = rec.tail.unwrap();
+        assert_eq!(
+            (tail.offset, tail.bytes),
+            (last.offset, bytes.len() - last.offset)
+        );
+        assert_eq!(
+            tail.error,
+            ReadError::ZeroFilled {
+                offset: last.offset,
+                zeros_at: last.offset
+            }
+        );
+    }
+
+    #[test]
+    fn zeros_followed_by_data_are_still_an_error_when_recovering() {
+        let bytes = recording();
+        let full = Recording::open(&bytes, Recovery::Strict).unwrap();
+        let second = full.chunks[1];
+        // A zeroed chunk in the middle of the file: recovery never skips data.
+        let mut data = bytes.clone();
+        data[second.offset..second.offset + CHUNK_HEADER_BYTES].fill(0);
+        assert_eq!(
+            Recording::open(&data, Recovery::LastCompleteChunk).unwrap_err(),
+            ReadError::BadMagic {
+                offset: second.offset,
+                expected: "the chunk magic SKCH"
+            }
+        );
+        // A zero tail with one stray byte at the very end is not a zero tail.
+        let mut data = with(bytes.clone(), &[0; 4096]);
+        *data.last_mut().unwrap() = 1;
+        assert!(Recording::open(&data, Recovery::LastCompleteChunk).is_err());
     }
 
     #[test]

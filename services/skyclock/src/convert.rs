@@ -15,7 +15,8 @@ use crate::files::{self, channel_list};
     "Examples:\n  skyclock convert run.ptu run.a1 --to a1\n  skyclock convert alice.dat \
     alice.csv --from a1-legacy --to csv\n  skyclock convert hydra.ptu out.a1 --to a1 \
     --channels 1:0,2:1,3:2,4:3\n\n\
-    Every detection is kept (unless --channels leaves its channel out). a1 stores times in \
+    Every detection is kept (unless --channels leaves its channel out; a1 events flagged as \
+    rollovers are not detections unless --keep-flagged-a1). a1 stores times in \
     units of 1/256 ns (3.90625 ps): each time goes to the nearest unit and reads back as that \
     unit's nearest ps, so it moves by at most 2 ps, and times read from an a1 file are kept \
     exactly. PTU output rounds to \
@@ -37,6 +38,8 @@ pub struct Args {
     /// bytes, then its extension.
     #[arg(long, value_name = "FORMAT")]
     pub from: Option<Format>,
+    #[command(flatten)]
+    pub read: files::ReadFlags,
     /// Keep only these input channels, renumbered: IN:OUT pairs separated by commas, e.g.
     /// `4:0,5:1`. Several inputs may go to one output channel (merged in time order).
     /// Default: every channel, numbered as in the input (a1 holds channels 0-3 only).
@@ -76,11 +79,11 @@ fn parse_channel_map(text: &str) -> Result<ChannelMap, String> {
 
 /// Runs `skyclock convert`.
 pub fn run(a: Args) -> Result<()> {
-    let input = files::read(&a.input, a.from)?;
+    let input = files::read(&a.input, a.from, a.read)?;
     let in_name = input.path.display().to_string();
     let header_entries = input.tags.header.len();
+    let mut notes: Vec<String> = input.rollover_note(a.read).into_iter().collect();
     let mut tags = input.tags;
-    let mut notes = Vec::new();
     if let Some(map) = &a.channels {
         let (mapped, dropped) = remap(tags, map, &in_name)?;
         tags = mapped;

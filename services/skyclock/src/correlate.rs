@@ -34,6 +34,8 @@ pub struct Args {
     /// each from its magic bytes, then its extension.
     #[arg(long, value_name = "FORMAT")]
     pub from: Option<Format>,
+    #[command(flatten)]
+    pub read: files::ReadFlags,
     /// The channels of each file to use, REF:TARGET, each side a comma-separated list or
     /// `all`; the channels of a side are merged. `0:1` is REF channel 0 against TARGET
     /// channel 1, `0,1:all` REF channels 0 and 1 against every TARGET channel.
@@ -91,10 +93,19 @@ struct Side {
     format: Format,
     channels: Vec<u8>,
     times_ps: Vec<u64>,
+    /// What became of the file's flagged a1 events, if it has any.
+    note: Option<String>,
 }
 
-fn load_side(file: TagFile, wanted: Option<&[u8]>, role: &str) -> Result<Side> {
+fn load_side(
+    file: TagFile,
+    flags: files::ReadFlags,
+    wanted: Option<&[u8]>,
+    role: &str,
+) -> Result<Side> {
     let name = file.path.display().to_string();
+    let note = file.rollover_note(flags);
+    let because = note.as_ref().map_or(String::new(), |n| format!("; {n}"));
     let mut tags = file.tags;
     let channels: Vec<u8> = match wanted {
         None => tags.channels.keys().copied().collect(),
@@ -106,7 +117,7 @@ fn load_side(file: TagFile, wanted: Option<&[u8]>, role: &str) -> Result<Side> {
                 .collect();
             if !missing.is_empty() {
                 bail!(
-                    "{role} {name} has no detections on channels {} (it has {})",
+                    "{role} {name} has no detections on channels {} (it has {}{because})",
                     channel_list(missing),
                     channel_list(tags.channels.keys().copied())
                 );
@@ -120,7 +131,7 @@ fn load_side(file: TagFile, wanted: Option<&[u8]>, role: &str) -> Result<Side> {
         .collect();
     let times_ps = files::merge_sorted(runs);
     let Some(&last) = times_ps.last() else {
-        bail!("{role} {name} holds no detections");
+        bail!("{role} {name} holds no detections{because}");
     };
     if last > i64::MAX as u64 {
         bail!(
@@ -133,6 +144,7 @@ fn load_side(file: TagFile, wanted: Option<&[u8]>, role: &str) -> Result<Side> {
         format: file.format,
         channels,
         times_ps,
+        note,
     })
 }
 
@@ -172,12 +184,14 @@ pub fn run(a: Args) -> Result<()> {
         bail!("--freq-range-ppm {} must be in [0, 1000]", a.freq_range_ppm);
     }
     let reference = load_side(
-        files::read(&a.reference, a.from)?,
+        files::read(&a.reference, a.from, a.read)?,
+        a.read,
         a.channels.reference.as_deref(),
         "reference",
     )?;
     let target = load_side(
-        files::read(&a.target, a.from)?,
+        files::read(&a.target, a.from, a.read)?,
+        a.read,
         a.channels.target.as_deref(),
         "target",
     )?;
@@ -265,6 +279,9 @@ fn describe(side: &Side) -> String {
 fn print_table(j: &Json, reference: &Side, target: &Side) {
     println!("{:<14} {}", "reference", describe(reference));
     println!("{:<14} {}", "target", describe(target));
+    for note in [&reference.note, &target.note].into_iter().flatten() {
+        println!("{:<14} {note}", "note");
+    }
     println!(
         "{:<14} {}{}",
         "status",

@@ -14,7 +14,27 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use memmap2::Mmap;
-use skyclock_timetags::{Format, TimeTags};
+use skyclock_timetags::{a1, Format, ReadOptions, TimeTags};
+
+/// The reader options a command that reads time-tag files takes.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct ReadFlags {
+    /// Read a1 events flagged as rollovers (bit 4) as detections. Default: they are dropped,
+    /// as S-Fifteen's qcrypto tools drop them, and counted (inspect's `rollovers`).
+    #[arg(long)]
+    pub keep_flagged_a1: bool,
+}
+
+impl ReadFlags {
+    /// The options of the timetags readers.
+    pub fn options(self) -> ReadOptions {
+        ReadOptions {
+            a1: a1::Options {
+                keep_flagged: self.keep_flagged_a1,
+            },
+        }
+    }
+}
 
 /// A file read into time tags.
 pub struct TagFile {
@@ -50,15 +70,15 @@ fn detect(path: &Path, data: &[u8]) -> Result<Format> {
     })
 }
 
-/// Reads the time tags of `path`, as `from` or as detected.
-pub fn read(path: &Path, from: Option<Format>) -> Result<TagFile> {
+/// Reads the time tags of `path`, as `from` or as detected, with the readers' `flags`.
+pub fn read(path: &Path, from: Option<Format>, flags: ReadFlags) -> Result<TagFile> {
     let data = map(path)?;
     let format = match from {
         Some(format) => format,
         None => detect(path, &data)?,
     };
     let tags = format
-        .read(&data)
+        .read_with(&data, flags.options())
         .with_context(|| format!("cannot read {} as {format}", path.display()))?;
     Ok(TagFile {
         path: path.to_path_buf(),
@@ -66,6 +86,25 @@ pub fn read(path: &Path, from: Option<Format>) -> Result<TagFile> {
         bytes: data.len() as u64,
         tags,
     })
+}
+
+impl TagFile {
+    /// What became of the file's a1 events flagged as rollovers, when it has any.
+    pub fn rollover_note(&self, flags: ReadFlags) -> Option<String> {
+        let n = self.tags.counts.rollovers;
+        (n > 0).then(|| {
+            let what = if flags.keep_flagged_a1 {
+                "read as detections (--keep-flagged-a1)"
+            } else {
+                "dropped (--keep-flagged-a1 reads them)"
+            };
+            format!(
+                "{}: {} flagged as rollovers {what}",
+                self.path.display(),
+                count(n as usize, "a1 event")
+            )
+        })
+    }
 }
 
 /// Writes `tags` to `path` in `format` (PTU in units of `ptu_resolution_ps`) and returns the

@@ -26,6 +26,8 @@ pub struct Args {
     /// bytes, then its extension.
     #[arg(long, value_name = "FORMAT")]
     pub from: Option<Format>,
+    #[command(flatten)]
+    pub read: files::ReadFlags,
     /// Output: a readable report, or one JSON object.
     #[arg(long, value_enum, default_value_t = common::Format::Table)]
     pub format: common::Format,
@@ -65,7 +67,7 @@ struct Json<'a> {
 
 /// Runs `skyclock inspect`.
 pub fn run(a: Args) -> Result<()> {
-    let file = files::read(&a.file, a.from)?;
+    let file = files::read(&a.file, a.from, a.read)?;
     let tags = &file.tags;
     let first_ps = tags
         .channels
@@ -124,7 +126,7 @@ pub fn run(a: Args) -> Result<()> {
     };
     match a.format {
         common::Format::Json => println!("{}", serde_json::to_string(&j)?),
-        common::Format::Table => print_table(&j),
+        common::Format::Table => print_table(&j, a.read.keep_flagged_a1),
     }
     Ok(())
 }
@@ -133,7 +135,7 @@ fn seconds(ps: u64) -> String {
     format!("{:.6} s", ps as f64 * 1e-12)
 }
 
-fn print_table(j: &Json<'_>) {
+fn print_table(j: &Json<'_>, keep_flagged_a1: bool) {
     let rate = |r: Option<f64>| common::opt(r, 3, "-");
     println!("{:<14} {} ({} bytes)", "file", j.file, j.bytes);
     println!("{:<14} {}", "format", j.format);
@@ -177,8 +179,14 @@ fn print_table(j: &Json<'_>) {
     println!("{:<14} {} (PTU time wraps)", "overflows", j.overflows);
     println!("{:<14} {} (PTU marker records)", "markers", j.markers);
     println!(
-        "{:<14} {} (a1 events with the rollover flag)",
-        "rollovers", j.rollovers
+        "{:<14} {} (a1 events with the rollover flag: {})",
+        "rollovers",
+        j.rollovers,
+        if keep_flagged_a1 {
+            "read as detections, --keep-flagged-a1"
+        } else {
+            "dropped; --keep-flagged-a1 reads them"
+        }
     );
     println!(
         "{:<14} {} (a1 events with no detector bit)",

@@ -249,6 +249,98 @@ fn convert_round_trips_keep_every_event() {
     assert_eq!(std::fs::read(&again).unwrap(), std::fs::read(&a).unwrap());
 }
 
+/// `bytes` (an a1 file, standard word order) with the rollover flag (bit 4) set on every event
+/// whose pattern has a bit of `channels`; returns the new bytes and how many were flagged.
+fn flag_a1_events(bytes: &[u8], channels: u64) -> (Vec<u8>, u64) {
+    let mut flagged = 0;
+    let out = bytes
+        .chunks_exact(8)
+        .flat_map(|raw| {
+            let mut event = u64::from_le_bytes(raw.try_into().unwrap());
+            if event & channels != 0 {
+                event |= 0x10;
+                flagged += 1;
+            }
+            event.to_le_bytes()
+        })
+        .collect();
+    (out, flagged)
+}
+
+#[test]
+fn a1_events_flagged_as_rollovers_are_dropped_unless_kept() {
+    let dir = TempDir::new("flagged");
+    let tags = known_tags();
+    // Channel 3's times (7 us + 4k us) all fall on channel-0 times (5 us + j us), so the a1
+    // file holds 1000 events, 250 of them with the bits of channels 0 and 3. Flag those 250.
+    let plain = a1::write(&tags, a1::Variant::Standard).unwrap();
+    assert_eq!(plain.len(), 8 * 1000);
+    let (bytes, flagged) = flag_a1_events(&plain, 0b1000);
+    assert_eq!(flagged, 250);
+    let f = dir.file("flagged.a1", &bytes);
+
+    let v = json(&["inspect", &f, "--format", "json"]);
+    assert_eq!(v["rollovers"], 250);
+    assert_eq!(v["empty_records"], 0);
+    assert_eq!(v["events"], 750);
+    assert_eq!(v["channels"]["0"]["events"], 750);
+    assert!(v["channels"].get("3").is_none(), "{v}");
+    let kept = json(&["inspect", &f, "--format", "json", "--keep-flagged-a1"]);
+    assert_eq!(kept["rollovers"], 250);
+    assert_eq!(kept["events"], 1250);
+    assert_eq!(kept["channels"]["3"]["events"], 250);
+    let table = ok(&["inspect", &f]);
+    assert!(table.contains("rollovers      250"), "{table}");
+    assert!(table.contains("dropped"), "{table}");
+
+    // convert: dropped by default and said so; kept, the file converts to the unflagged one.
+    let out = dir.path("out.a1");
+    let said = ok(&["convert", &f, &out, "--to", "a1"]);
+    assert!(
+        said.contains("250 a1 events flagged as rollovers dropped"),
+        "{said}"
+    );
+    let read = a1::read(&std::fs::read(&out).unwrap(), a1::Variant::Standard).unwrap();
+    assert_eq!(read.events(), 750);
+    assert!(!read.channels.contains_key(&3));
+    let said = ok(&["convert", &f, &out, "--to", "a1", "--keep-flagged-a1"]);
+    assert!(said.contains("read as detections"), "{said}");
+    assert_eq!(std::fs::read(&out).unwrap(), plain);
+}
+
+#[test]
+fn correlate_drops_flagged_a1_events_unless_kept() {
+    let dir = TempDir::new("flagcorr");
+    let (reference, target) = clock_pair(17, true);
+    let plain = a1::write(&reference, a1::Variant::Standard).unwrap();
+    let (flagged, n) = flag_a1_events(&plain, 0b0001);
+    assert!(n > 0);
+    let r_plain = dir.file("plain.a1", &plain);
+    let r = dir.file("flagged.a1", &flagged);
+    let t = dir.file("target.ptu", &ptu::write(&target, ps1()).unwrap());
+    let err = fails(&["correlate", &r, &t, "--channels", "0:1"]);
+    assert!(
+        err.contains("no detections on channels 0") && err.contains("flagged as rollovers"),
+        "{err}"
+    );
+    let args = |r: &str| -> Vec<String> {
+        ["correlate", r, &t, "--channels", "0:1", "--format", "json"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    };
+    let mut keep = args(&r);
+    keep.push("--keep-flagged-a1".into());
+    let keep: Vec<&str> = keep.iter().map(String::as_str).collect();
+    let kept = json(&keep);
+    let plain_args = args(&r_plain);
+    let plain_args: Vec<&str> = plain_args.iter().map(String::as_str).collect();
+    let want = json(&plain_args);
+    assert_eq!(kept["status"], "locked", "{kept}");
+    assert_eq!(kept["dt_ps"], want["dt_ps"]);
+    assert_eq!(kept["df"], want["df"]);
+}
+
 #[test]
 fn convert_to_a1_needs_channels_0_to_3() {
     let dir = TempDir::new("channels");

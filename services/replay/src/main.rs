@@ -37,7 +37,7 @@ use skyclock_pipeline::convert::link_state_msg;
 use skyclock_pipeline::latency::Latency;
 use skyclock_service::iox;
 use skyclock_timetags::native::{self, ChunkKind, LinkStateRecord, Recording, Recovery};
-use skyclock_timetags::{Format, TimeTags, FORMAT_HELP};
+use skyclock_timetags::{a1, Format, ReadOptions, TimeTags, FORMAT_HELP};
 use skyclock_wire::ports::{
     batch_publisher, create_node, message_publisher, open_batch_service, open_message_service,
     open_wakeup_service, publish_batch, wait_for_subscribers, BatchPublisher, BatchService,
@@ -66,6 +66,10 @@ struct Args {
     /// extension).
     #[arg(long)]
     from: Option<Format>,
+    /// Read a1 events flagged as rollovers (bit 4) as detections. Default: they are dropped,
+    /// as S-Fifteen's qcrypto tools drop them, and counted in the log.
+    #[arg(long)]
+    keep_flagged_a1: bool,
     /// Pacing: `real` (the recording's own pace), a speed factor (e.g. `10` for ten times
     /// faster, `0.5` for half), or `max` (as fast as backpressure allows).
     #[arg(long, default_value = "real")]
@@ -133,10 +137,19 @@ fn parse_speed(s: &str) -> Result<Pace> {
     }
 }
 
-/// One input file and where its channels go.
-struct Input {
+/// One input as given on the command line: the file, mapped, and its optional mapping.
+struct InputFile {
+    /// The INPUT argument as given.
+    spec: String,
     path: PathBuf,
+    /// `LINK:PARTY[:LOCAL,REMOTE]`, if given.
+    mapping: Option<String>,
     map: Mmap,
+}
+
+/// One input, parsed once, and where its channels go.
+struct Input<'a> {
+    path: &'a Path,
     format: Format,
     link: LinkId,
     party: Party,
@@ -144,8 +157,15 @@ struct Input {
     channels: [u8; 2],
     /// Added to every timestamp, ps.
     offset_ps: i64,
-    /// Decoded tags, for formats other than native.
-    tags: Option<TimeTags>,
+    data: Parsed<'a>,
+}
+
+/// What an input's file holds.
+enum Parsed<'a> {
+    /// A native recording: its chunk headers, over the mapped bytes (boxed: it is the larger).
+    Native(Box<Recording<'a>>),
+    /// The decoded tags of any other format.
+    Tags(TimeTags),
 }
 
 /// One batch to publish.
@@ -209,16 +229,33 @@ fn parse_offsets(specs: &[String]) -> Result<[i64; 2]> {
     Ok(out)
 }
 
-/// Parses `FILE[=LINK:PARTY[:LOCAL,REMOTE]]` and opens the file.
-fn open_input(spec: &str, from: Option<Format>, offsets: &[i64; 2]) -> Result<Input> {
+/// Splits `FILE[=LINK:PARTY[:LOCAL,REMOTE]]` and maps the file.
+fn map_input(spec: &str) -> Result<InputFile> {
     let (file, mapping) = match spec.rsplit_once('=') {
-        Some((f, m)) if m.contains(':') => (f, Some(m)),
+        Some((f, m)) if m.contains(':') => (f, Some(m.to_owned())),
         _ => (spec, None),
     };
     let path = PathBuf::from(file);
-    let data = map(&path)?;
+    let map = map(&path)?;
+    Ok(InputFile {
+        spec: spec.to_owned(),
+        path,
+        mapping,
+        map,
+    })
+}
+
+/// Parses an input's file, once, and resolves its link, party and channels (from the mapping,
+/// else from a native recording's header).
+fn open_input<'a>(
+    file: &'a InputFile,
+    from: Option<Format>,
+    read: ReadOptions,
+    offsets: &[i64; 2],
+) -> Result<Input<'a>> {
+    let (spec, path, data) = (&file.spec, file.path.as_path(), &file.map[..]);
     let ext = path.extension().and_then(|e| e.to_str());
-    let format = match Format::detect(&data, ext) {
+    let format = match Format::detect(data, ext) {
         Some(Format::Native) => Format::Native,
         detected => from.or(detected).with_context(|| {
             format!(
@@ -230,8 +267,8 @@ fn open_input(spec: &str, from: Option<Format>, offsets: &[i64; 2]) -> Result<In
     let mut link = None;
     let mut party = None;
     let mut channels = [Channel::Local.code(), Channel::Remote.code()];
-    if format == Format::Native {
-        let rec = Recording::open(&data, Recovery::LastCompleteChunk)
+    let parsed = if format == Format::Native {
+        let rec = Recording::open(data, Recovery::LastCompleteChunk)
             .with_context(|| format!("cannot read {}", path.display()))?;
         if !rec.header.link.is_empty() {
             link = Some(LinkId::new(&rec.header.link).with_context(|| {
@@ -248,8 +285,26 @@ fn open_input(spec: &str, from: Option<Format>, offsets: &[i64; 2]) -> Result<In
                     .with_context(|| format!("{}: the header's party", path.display()))?,
             );
         }
-    }
-    if let Some(m) = mapping {
+        Parsed::Native(Box::new(rec))
+    } else {
+        let tags = format
+            .read_with(data, read)
+            .with_context(|| format!("cannot read {} as {format}", path.display()))?;
+        let n = tags.counts.rollovers;
+        if n > 0 && read.a1.keep_flagged {
+            info!(
+                "{}: {n} a1 events flagged as rollovers read as detections (--keep-flagged-a1)",
+                path.display()
+            );
+        } else if n > 0 {
+            warn!(
+                "{}: {n} a1 events flagged as rollovers dropped (--keep-flagged-a1 reads them)",
+                path.display()
+            );
+        }
+        Parsed::Tags(tags)
+    };
+    if let Some(m) = &file.mapping {
         let parts: Vec<&str> = m.split(':').collect();
         let bad = || format!("input {spec:?}: expected FILE=LINK:PARTY[:LOCAL,REMOTE]");
         if parts.len() < 2 || parts.len() > 3 {
@@ -272,24 +327,14 @@ fn open_input(spec: &str, from: Option<Format>, offsets: &[i64; 2]) -> Result<In
             path.display()
         );
     };
-    let tags = if format == Format::Native {
-        None
-    } else {
-        Some(
-            format
-                .read(&data)
-                .with_context(|| format!("cannot read {} as {format}", path.display()))?,
-        )
-    };
     Ok(Input {
         path,
-        map: data,
         format,
         link,
         party,
         channels,
         offset_ps: offsets[usize::from(party.code())],
-        tags,
+        data: parsed,
     })
 }
 
@@ -306,19 +351,15 @@ type States = Vec<(LinkId, Vec<LinkStateRecord>)>;
 
 /// The batches of every input, in publishing order (by end edge, then input order), and the
 /// link states of the native inputs per link, in time order.
-fn schedule(
-    inputs: &[Input],
-    recordings: &[Option<Recording<'_>>],
-    batch_ps: u64,
-) -> Result<(Vec<Event>, States)> {
+fn schedule(inputs: &[Input<'_>], batch_ps: u64) -> Result<(Vec<Event>, States)> {
     let mut events = Vec::new();
     let mut states: States = Vec::new();
     for (k, inp) in inputs.iter().enumerate() {
-        if let Some(rec) = &recordings[k] {
+        if let Parsed::Native(rec) = &inp.data {
             if let Some(t) = &rec.tail {
                 warn!(
-                    "{}: the last {} bytes (from byte {}) are an incomplete chunk ({}); \
-                     replaying up to the last complete one",
+                    "{}: the last {} bytes (from byte {}) are dropped ({}); replaying up to \
+                     the last complete chunk",
                     inp.path.display(),
                     t.bytes,
                     t.offset,
@@ -364,7 +405,7 @@ fn schedule(
                     },
                 });
             }
-        } else if let Some(tags) = &inp.tags {
+        } else if let Parsed::Tags(tags) = &inp.data {
             let empty = Vec::new();
             let chans: Vec<&Vec<u64>> = inp
                 .channels
@@ -444,22 +485,22 @@ fn run(args: Args) -> Result<()> {
     );
     anyhow::ensure!(args.state_lead_s >= 0.0, "--state-lead-s must be >= 0");
     let offsets = parse_offsets(&args.offset_ps)?;
-    let inputs = args
+    let read = ReadOptions {
+        a1: a1::Options {
+            keep_flagged: args.keep_flagged_a1,
+        },
+    };
+    let files = args
         .inputs
         .iter()
-        .map(|s| open_input(s, args.from, &offsets))
+        .map(|s| map_input(s))
+        .collect::<Result<Vec<_>>>()?;
+    let inputs = files
+        .iter()
+        .map(|f| open_input(f, args.from, read, &offsets))
         .collect::<Result<Vec<_>>>()?;
     let batch_ps = (args.batch_ms * 1e9).round() as u64;
-    let recordings = inputs
-        .iter()
-        .map(|inp| match inp.format {
-            Format::Native => Recording::open(&inp.map, Recovery::LastCompleteChunk)
-                .map(Some)
-                .with_context(|| format!("cannot read {}", inp.path.display())),
-            _ => Ok(None),
-        })
-        .collect::<Result<Vec<_>>>()?;
-    let (events, states) = schedule(&inputs, &recordings, batch_ps)?;
+    let (events, states) = schedule(&inputs, batch_ps)?;
     if args.print_links {
         let mut links: Vec<String> = Vec::new();
         for inp in &inputs {
@@ -643,36 +684,38 @@ fn run(args: Args) -> Result<()> {
             }
             let inp = &inputs[e.input];
             // A native chunk's timestamps are a slice of the mapping (checked: CRC and order).
-            let (tags, epoch, sequence): (Cow<'_, [u64]>, u64, u64) = match &e.what {
-                Source::Chunk {
-                    index,
-                    epoch,
-                    sequence,
-                } => {
-                    let rec = recordings[e.input].as_ref().expect("a native input");
+            let (tags, epoch, sequence): (Cow<'_, [u64]>, u64, u64) = match (&e.what, &inp.data) {
+                (
+                    Source::Chunk {
+                        index,
+                        epoch,
+                        sequence,
+                    },
+                    Parsed::Native(rec),
+                ) => {
                     let t = rec
                         .timestamps(*index)
                         .with_context(|| format!("{}: chunk {index}", inp.path.display()))?;
                     (t, *epoch, *sequence)
                 }
-                Source::Range { lo, hi, sequence } => {
+                (Source::Range { lo, hi, sequence }, Parsed::Tags(tags)) => {
                     let slot = usize::from(e.channel.code());
-                    let times = inp
-                        .tags
-                        .as_ref()
-                        .and_then(|t| t.channels.get(&inp.channels[slot]))
+                    let times = tags
+                        .channels
+                        .get(&inp.channels[slot])
                         .map_or(&[][..], |v| &v[..]);
                     (Cow::Borrowed(&times[*lo..*hi]), 0, *sequence)
                 }
+                _ => unreachable!("schedule() cuts chunks of native inputs, ranges of the others"),
             };
             let tags = if inp.offset_ps != 0 {
-                Cow::Owned(shifted(&tags, inp.offset_ps, &inp.path)?)
+                Cow::Owned(shifted(&tags, inp.offset_ps, inp.path)?)
             } else {
                 tags
             };
             let end_ps = match e.declared_end_ps {
                 0 => 0,
-                end => shifted(&[end], inp.offset_ps, &inp.path)?[0],
+                end => shifted(&[end], inp.offset_ps, inp.path)?[0],
             };
             let p = &mut ports[pi];
             let header = BatchHeader {

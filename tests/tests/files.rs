@@ -4,10 +4,11 @@
 //! `--keep-flagged-a1`; `scripts/replay` takes `--backpressure-deadline-ms` and prints its help
 //! alone. None of them needs a source: each is a few seconds at most.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use skyclock_tests::{read_json, Run};
+use skyclock_timetags::native;
 
 /// Bound on each run: the processes here start, do one thing and stop.
 const DEADLINE: Duration = Duration::from_secs(120);
@@ -22,6 +23,154 @@ fn path_str(p: &Path) -> String {
 
 fn log(run: &Run, label: &str) -> String {
     std::fs::read_to_string(run.dir.join(format!("{label}.log"))).unwrap_or_default()
+}
+
+/// The recorder's arguments: `link` into `dir`, its report in the run's directory.
+fn recorder_args(run: &Run, link: &str, dir: &Path, extra: &[&str]) -> Vec<String> {
+    let report = path_str(&run.dir.join("recorder.json"));
+    let mut a = strings(&[
+        "--run-id",
+        &run.id,
+        "--links",
+        link,
+        "--out-dir",
+        &path_str(dir),
+        "--report",
+        &report,
+    ]);
+    a.extend(strings(extra));
+    a
+}
+
+#[test]
+fn the_recorder_refuses_to_overwrite_an_earlier_recording_unless_forced() {
+    let link = "ovw";
+    let mut run = Run::new("ovw", &[link], DEADLINE);
+    let dir = run.dir.join("rec");
+    std::fs::create_dir_all(&dir).unwrap();
+    // An earlier run's file of party a and a segment of party b, and files the recorder must
+    // leave alone: another link's, and one whose name only looks like a segment.
+    let earlier = [
+        ("ovw.a.skyc", &b"earlier run, party a"[..]),
+        ("ovw.b.3.skyc", b"earlier run, party b, segment 3"),
+    ];
+    let others = [
+        ("ovwx.a.skyc", &b"another link"[..]),
+        ("ovw.a.notes.skyc", b"not a segment"),
+    ];
+    for (name, bytes) in earlier.iter().chain(&others) {
+        std::fs::write(dir.join(name), bytes).unwrap();
+    }
+
+    let refused = run.spawn(
+        "refused",
+        "skyclock-recorder",
+        &recorder_args(&run, link, &dir, &[]),
+    );
+    let status = run.wait(refused);
+    assert!(
+        !status.success(),
+        "the recorder overwrote an earlier recording"
+    );
+    let text = log(&run, "refused");
+    let first = path_str(&dir.join("ovw.a.skyc"));
+    assert!(
+        text.contains("refusing to overwrite") && text.contains(&first) && text.contains("--force"),
+        "{text}"
+    );
+    for (name, bytes) in earlier.iter().chain(&others) {
+        assert_eq!(std::fs::read(dir.join(name)).unwrap(), *bytes, "{name}");
+    }
+    assert!(
+        !dir.join("ovw.b.skyc").exists(),
+        "a file created despite the refusal"
+    );
+    let report = read_json(&run.dir.join("recorder.json"));
+    assert_eq!(report["status"], "failed", "{report}");
+    assert_eq!(report["subscribed"], false, "{report}");
+    assert!(
+        report["error"].as_str().unwrap().contains(&first),
+        "{report}"
+    );
+
+    // --force: the earlier files go, segments included, before the new ones are created.
+    let forced = run.spawn(
+        "forced",
+        "skyclock-recorder",
+        &recorder_args(&run, link, &dir, &["--force"]),
+    );
+    let needed = [(forced, "forced recorder")];
+    let forced_log = run.dir.join("forced.log");
+    run.wait_until(&needed, "the recorder to be ready", || {
+        std::fs::read_to_string(&forced_log).is_ok_and(|t| t.contains("recorder ready"))
+    });
+    run.signal(forced, libc::SIGTERM);
+    run.wait_ok(forced);
+    assert!(
+        !dir.join("ovw.b.3.skyc").exists(),
+        "--force left the old segment"
+    );
+    for party in ["a", "b"] {
+        let data = std::fs::read(dir.join(format!("ovw.{party}.skyc"))).unwrap();
+        let rec = native::Recording::open(&data, native::Recovery::Strict).unwrap();
+        assert_eq!(rec.header.run, run.id, "party {party}");
+        assert_eq!(rec.header.party, party);
+        assert!(rec.chunks.is_empty(), "party {party}: no source ran");
+    }
+    for (name, bytes) in &others {
+        assert_eq!(std::fs::read(dir.join(name)).unwrap(), *bytes, "{name}");
+    }
+    let report = read_json(&run.dir.join("recorder.json"));
+    assert_eq!(report["status"], "ok", "{report}");
+    assert_eq!(report["stopped"], "signal", "{report}");
+    assert_eq!(report["streams"].as_array().unwrap().len(), 4, "{report}");
+    assert!(run.leftovers().is_empty());
+}
+
+/// A directory under `base` whose path is 4090 bytes long: it can be created, but no file in
+/// it with a name of 6 bytes or more can (Linux's PATH_MAX is 4096 with the NUL). The tests
+/// run as root on CI, where no permission bit stops a create.
+fn dir_too_deep_for_files(base: &Path) -> PathBuf {
+    const LEN: usize = 4090;
+    let mut dir = base.to_path_buf();
+    while path_str(&dir).len() < LEN {
+        let room = LEN - path_str(&dir).len() - 1;
+        dir.push("d".repeat(room.min(200)));
+    }
+    assert_eq!(path_str(&dir).len(), LEN);
+    dir
+}
+
+#[test]
+fn a_recorder_that_cannot_create_its_files_fails_before_it_subscribes() {
+    let link = "fail";
+    let mut run = Run::new("nocreate", &[link], DEADLINE);
+    let dir = dir_too_deep_for_files(&run.dir);
+    let r = run.spawn(
+        "recorder",
+        "skyclock-recorder",
+        &recorder_args(&run, link, &dir, &[]),
+    );
+    let status = run.wait(r);
+    assert!(!status.success());
+    let text = log(&run, "recorder");
+    assert!(
+        text.contains("create ") && text.contains("/fail.a.skyc"),
+        "the error names the file: {text}"
+    );
+    assert!(!text.contains("recorder ready"), "{text}");
+    let report = read_json(&run.dir.join("recorder.json"));
+    assert_eq!(report["status"], "failed", "{report}");
+    assert!(
+        report["error"].as_str().unwrap().contains("/fail.a.skyc"),
+        "{report}"
+    );
+    // It never subscribed: no stream, no file, and nothing of the run left in iceoryx2.
+    assert_eq!(report["subscribed"], false, "{report}");
+    assert_eq!(report["streams"].as_array().unwrap().len(), 0, "{report}");
+    assert_eq!(report["files"].as_array().unwrap().len(), 0, "{report}");
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0);
+    assert!(run.leftovers().is_empty());
 }
 
 #[test]
@@ -68,4 +217,3 @@ fn the_replay_drops_a1_events_flagged_as_rollovers_unless_kept() {
         assert!(run.leftovers().is_empty());
     }
 }
-

@@ -21,18 +21,26 @@
 //!
 //! The JSON report counts the fsyncs per file, so that the policy can be checked.
 //!
+//! # Earlier recordings, and failures
+//!
+//! The files are created before anything subscribes, and never over an earlier recording: when
+//! `<out-dir>` already holds `<link>.<party>.skyc` or one of its segment files, the recorder
+//! refuses to start and names the file, unless `--force`, which removes those files first (so
+//! that `*.skyc` never mixes two runs). The report (`--report`) is written on every exit, an
+//! error exit too: `status` is `failed` and `error` says what failed.
+//!
 //! # Time going backwards
 //!
 //! A producer restarted under a new epoch may start again earlier in time. A native file's
 //! channels only go forward, so the recorder then closes that party's file and continues in a
 //! new segment, `<link>.<party>.<n>.skyc` (n from 1), and says so.
 
-use std::fs::File;
+use std::fs::{File, OpenOptions};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Parser, ValueEnum};
 use iceoryx2::prelude::*;
 use serde_json::{json, Value};
@@ -97,6 +105,11 @@ struct Args {
     /// done) and everything received is written.
     #[arg(long)]
     exit_when_idle: bool,
+    /// Replace an earlier recording of these links in --out-dir: remove its files
+    /// `<link>.<party>.skyc` and their segments `<link>.<party>.<n>.skyc` first. Without it, the
+    /// recorder refuses to start when any of them exists.
+    #[arg(long)]
+    force: bool,
 }
 
 /// One party's open recording.
@@ -126,7 +139,7 @@ impl PartyFile {
         policy: Fsync,
     ) -> Result<Self> {
         let path = out_dir.join(format!("{link}.{party}.skyc"));
-        let file = File::create(&path).with_context(|| format!("create {}", path.display()))?;
+        let file = create_new(&path)?;
         let mut f = PartyFile {
             link,
             party,
@@ -141,7 +154,11 @@ impl PartyFile {
             fsyncs: 0,
             segments: Vec::new(),
         };
-        f.write_header(policy)?;
+        if let Err(e) = f.write_header(policy) {
+            // A file without its header is no recording: it goes (best effort).
+            let _ = std::fs::remove_file(&f.path);
+            return Err(e);
+        }
         Ok(f)
     }
 
@@ -153,8 +170,7 @@ impl PartyFile {
             "{}.{}.{}.skyc",
             self.link, self.party, self.segment
         ));
-        self.file =
-            File::create(&self.path).with_context(|| format!("create {}", self.path.display()))?;
+        self.file = create_new(&self.path)?;
         self.write_header(policy)
     }
 
@@ -274,6 +290,70 @@ impl PartyFile {
     }
 }
 
+/// Creates `path`, which must not exist (an earlier recording is never overwritten).
+fn create_new(path: &Path) -> Result<File> {
+    OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(path)
+        .with_context(|| format!("create {}", path.display()))
+}
+
+/// The files of an earlier recording of `link`'s `party` in `dir`: `<link>.<party>.skyc` and
+/// its segments `<link>.<party>.<n>.skyc`, sorted. (Link ids hold no `.`, so no other link's
+/// files match.)
+fn earlier_files(dir: &Path, link: LinkId, party: Party) -> Result<Vec<PathBuf>> {
+    let prefix = format!("{link}.{party}.");
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir(dir).with_context(|| format!("list {}", dir.display()))? {
+        let entry = entry.with_context(|| format!("list {}", dir.display()))?;
+        let name = entry.file_name();
+        let Some(rest) = name.to_str().and_then(|n| n.strip_prefix(&prefix)) else {
+            continue;
+        };
+        // "skyc" (the file) or "<n>.skyc" (a segment).
+        let segment = rest
+            .strip_suffix(".skyc")
+            .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
+        if rest == "skyc" || segment {
+            found.push(entry.path());
+        }
+    }
+    found.sort();
+    Ok(found)
+}
+
+/// Refuses an earlier recording of `links` in `dir`, or with `force` removes its files.
+fn clear_earlier(dir: &Path, links: &[LinkId], force: bool) -> Result<()> {
+    for &link in links {
+        for party in [Party::A, Party::B] {
+            let old = earlier_files(dir, link, party)?;
+            let Some(first) = old.first() else {
+                continue;
+            };
+            if !force {
+                let names: Vec<String> = old
+                    .iter()
+                    .filter_map(|f| f.file_name()?.to_str().map(str::to_owned))
+                    .collect();
+                bail!(
+                    "refusing to overwrite {}: an earlier recording of link {link}, party \
+                     {party}, is there ({}); record into another --out-dir, or pass --force to \
+                     remove it",
+                    first.display(),
+                    names.join(", ")
+                );
+            }
+            for f in &old {
+                std::fs::remove_file(f)
+                    .with_context(|| format!("--force: cannot remove {}", f.display()))?;
+                info!("--force: removed {} (an earlier recording)", f.display());
+            }
+        }
+    }
+    Ok(())
+}
+
 /// What the recorder counts of one batch stream.
 #[derive(Default)]
 struct StreamCount {
@@ -284,11 +364,14 @@ struct StreamCount {
 /// Everything the recorder holds.
 struct Recorder {
     policy: Fsync,
-    /// Per port of the run's subscriptions.
-    counts: Vec<StreamCount>,
+    /// Per port of the run's subscriptions: the stream (link index, party, channel) and its
+    /// counts. Empty until the recorder has subscribed.
+    counts: Vec<(usize, Party, Channel, StreamCount)>,
     /// Per link: the files of A and B.
     files: Vec<[PartyFile; 2]>,
     link_ids: Vec<LinkId>,
+    subscribed: bool,
+    stop_reason: Option<&'static str>,
     states: u64,
     foreign_states: u64,
     foreign_batches: u64,
@@ -298,83 +381,151 @@ fn main() {
     main_with(|| run(Args::parse()));
 }
 
+/// Records, then prints the summary and writes the report whatever happened: a failure's
+/// report says what failed.
 fn run(args: Args) -> Result<()> {
-    let run_id = RunId::new(&args.run_id).context("--run-id")?;
-    let link_ids = parse_link_ids(&args.links)?;
-    std::fs::create_dir_all(&args.out_dir)
-        .with_context(|| format!("create {}", args.out_dir.display()))?;
-    let node = create_node(
-        &format!("skyclock-recorder-{run_id}"),
-        SignalHandlingMode::HandleTerminationRequests,
-    )?;
-    let subs = RunSubscriptions::open(&node, &run_id, &link_ids, true)?;
-    let mut files = Vec::new();
-    for &id in &link_ids {
-        files.push([
-            PartyFile::create(run_id, id, Party::A, &args.out_dir, args.fsync)?,
-            PartyFile::create(run_id, id, Party::B, &args.out_dir, args.fsync)?,
-        ]);
-    }
     let mut rec = Recorder {
         policy: args.fsync,
-        counts: subs.ports.iter().map(|_| StreamCount::default()).collect(),
-        files,
-        link_ids: link_ids.clone(),
+        counts: Vec::new(),
+        files: Vec::new(),
+        link_ids: Vec::new(),
+        subscribed: false,
+        stop_reason: None,
         states: 0,
         foreign_states: 0,
         foreign_batches: 0,
     };
-    rec.receive_all(&subs)?;
-    info!(
-        run = %run_id, links = ?args.links, out_dir = %args.out_dir.display(),
-        fsync = args.fsync.name(), "recorder ready"
-    );
-    let waitset = WaitSetBuilder::new()
-        .create::<Ipc>()
-        .map_err(iox("create waitset"))?;
-    let _guards = subs
-        .listeners
-        .iter()
-        .map(|l| waitset.attach_notification(l))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(iox("attach listener"))?;
-    let mut last_check = Instant::now();
-    let mut last_sync = Instant::now();
-    let fsync_every = Duration::from_millis(args.fsync_interval_ms.max(1));
-    let mut stop_reason = "signal";
-    loop {
-        if !subs.wait(&node, &waitset, Duration::from_millis(100))? {
-            break;
-        }
-        let n = rec.receive_all(&subs)?;
-        if rec.policy == Fsync::Periodic && last_sync.elapsed() >= fsync_every {
-            last_sync = Instant::now();
-            rec.sync_all()?;
-        }
-        if n == 0 && last_check.elapsed() >= Duration::from_millis(100) {
-            last_check = Instant::now();
-            node.try_cleanup_dead_nodes();
-            let done = subs.producers_done(|i| rec.counts[i].seq.received() > 0);
-            if args.exit_when_idle && done {
-                stop_reason = "sources done";
-                break;
+    let result = rec.record(&args);
+    if result.is_err() {
+        // Best effort: what was written still reaches the disk.
+        for f in rec.files.iter_mut().flatten() {
+            if let Err(se) = f.sync() {
+                warn!("{se:#}");
             }
         }
     }
-    // What is still queued for this subscriber is written before the files close.
-    rec.receive_all(&subs)?;
-    rec.sync_all()?;
-    info!("stopped ({stop_reason})");
-    rec.print_summary(&subs);
-    if let Some(p) = &args.report {
-        std::fs::write(
-            p,
-            serde_json::to_string_pretty(&rec.report(&subs, &args))? + "\n",
-        )
-        .with_context(|| format!("write {}", p.display()))?;
-        info!("report written to {}", p.display());
+    rec.print_summary();
+    let report = match &args.report {
+        Some(p) => {
+            let report = rec.report(&args, result.as_ref().err());
+            serde_json::to_string_pretty(&report)
+                .map_err(anyhow::Error::from)
+                .and_then(|text| {
+                    std::fs::write(p, text + "\n").with_context(|| format!("write {}", p.display()))
+                })
+                .map(|()| info!("report written to {}", p.display()))
+        }
+        None => Ok(()),
+    };
+    match (result, report) {
+        (Err(e), Err(re)) => {
+            warn!("{re:#}");
+            Err(e)
+        }
+        (result, report) => result.and(report),
     }
-    Ok(())
+}
+
+impl Recorder {
+    /// Creates the files (before anything subscribes, so that nothing waits for a recorder
+    /// that cannot record), subscribes, and records until a signal or, with
+    /// `--exit-when-idle`, until the sources are done.
+    fn record(&mut self, args: &Args) -> Result<()> {
+        let run_id = RunId::new(&args.run_id).context("--run-id")?;
+        self.link_ids = parse_link_ids(&args.links)?;
+        std::fs::create_dir_all(&args.out_dir)
+            .with_context(|| format!("create {}", args.out_dir.display()))?;
+        clear_earlier(&args.out_dir, &self.link_ids, args.force)?;
+        self.files = create_files(run_id, &self.link_ids, &args.out_dir, args.fsync)?;
+        let node = create_node(
+            &format!("skyclock-recorder-{run_id}"),
+            SignalHandlingMode::HandleTerminationRequests,
+        )?;
+        let subs = RunSubscriptions::open(&node, &run_id, &self.link_ids, true)?;
+        self.subscribed = true;
+        self.counts = subs
+            .ports
+            .iter()
+            .map(|p| (p.link, p.party, p.channel, StreamCount::default()))
+            .collect();
+        self.receive_all(&subs)?;
+        info!(
+            run = %run_id, links = ?args.links, out_dir = %args.out_dir.display(),
+            fsync = args.fsync.name(), "recorder ready"
+        );
+        let waitset = WaitSetBuilder::new()
+            .create::<Ipc>()
+            .map_err(iox("create waitset"))?;
+        let _guards = subs
+            .listeners
+            .iter()
+            .map(|l| waitset.attach_notification(l))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(iox("attach listener"))?;
+        let mut last_check = Instant::now();
+        let mut last_sync = Instant::now();
+        let fsync_every = Duration::from_millis(args.fsync_interval_ms.max(1));
+        let mut stop_reason = "signal";
+        loop {
+            if !subs.wait(&node, &waitset, Duration::from_millis(100))? {
+                break;
+            }
+            let n = self.receive_all(&subs)?;
+            if self.policy == Fsync::Periodic && last_sync.elapsed() >= fsync_every {
+                last_sync = Instant::now();
+                self.sync_all()?;
+            }
+            if n == 0 && last_check.elapsed() >= Duration::from_millis(100) {
+                last_check = Instant::now();
+                node.try_cleanup_dead_nodes();
+                let done = subs.producers_done(|i| self.counts[i].3.seq.received() > 0);
+                if args.exit_when_idle && done {
+                    stop_reason = "sources done";
+                    break;
+                }
+            }
+        }
+        self.stop_reason = Some(stop_reason);
+        // What is still queued for this subscriber is written before the files close.
+        self.receive_all(&subs)?;
+        self.sync_all()?;
+        info!("stopped ({stop_reason})");
+        Ok(())
+    }
+}
+
+/// Creates the files of every link's parties, or none: on a failure the files created so far
+/// (headers only) are removed again, so that a recorder that cannot start leaves no recording
+/// that a next run would have to --force away.
+fn create_files(
+    run: RunId,
+    links: &[LinkId],
+    dir: &Path,
+    policy: Fsync,
+) -> Result<Vec<[PartyFile; 2]>> {
+    let mut files: Vec<PartyFile> = Vec::new();
+    let mut create_all = || -> Result<()> {
+        for &link in links {
+            for party in [Party::A, Party::B] {
+                files.push(PartyFile::create(run, link, party, dir, policy)?);
+            }
+        }
+        Ok(())
+    };
+    if let Err(e) = create_all() {
+        for f in &files {
+            if let Err(re) = std::fs::remove_file(&f.path) {
+                warn!("cannot remove {}: {re}", f.path.display());
+            }
+        }
+        return Err(e);
+    }
+    let mut it = files.into_iter();
+    let mut pairs = Vec::new();
+    while let (Some(a), Some(b)) = (it.next(), it.next()) {
+        pairs.push([a, b]);
+    }
+    Ok(pairs)
 }
 
 impl Recorder {
@@ -398,7 +549,7 @@ impl Recorder {
                 None => self.foreign_states += 1,
             }
         }
-        for (s, count) in subs.ports.iter().zip(&mut self.counts) {
+        for (s, (.., count)) in subs.ports.iter().zip(&mut self.counts) {
             while let Some(sample) = s.subscriber.receive().map_err(iox("receive batch"))? {
                 n += 1;
                 let h = *sample.user_header();
@@ -436,7 +587,7 @@ impl Recorder {
         Ok(())
     }
 
-    fn print_summary(&self, subs: &RunSubscriptions) {
+    fn print_summary(&self) {
         for f in self.files.iter().flatten() {
             info!(
                 "{}: {} chunks, {} bytes, {} fsyncs, {} segment(s)",
@@ -447,9 +598,9 @@ impl Recorder {
                 f.segments.len()
             );
         }
-        for (s, c) in subs.ports.iter().zip(&self.counts) {
+        for (link, party, channel, c) in &self.counts {
             info!(
-                link = %self.link_ids[s.link], party = %s.party, channel = %s.channel,
+                link = %self.link_ids[*link], party = %party, channel = %channel,
                 "{} batches ({} tags) recorded, {} lost in {} gaps, {} stale",
                 c.seq.received(), c.tags, c.seq.lost(), c.seq.gaps().len(), c.seq.stale()
             );
@@ -460,7 +611,8 @@ impl Recorder {
         );
     }
 
-    fn report(&self, subs: &RunSubscriptions, args: &Args) -> Value {
+    /// The JSON report; `error` is what made the recorder fail, if it did.
+    fn report(&self, args: &Args, error: Option<&anyhow::Error>) -> Value {
         let files: Vec<Value> = self
             .files
             .iter()
@@ -478,15 +630,14 @@ impl Recorder {
                 })
             })
             .collect();
-        let streams: Vec<Value> = subs
-            .ports
+        let streams: Vec<Value> = self
+            .counts
             .iter()
-            .zip(&self.counts)
-            .map(|(s, c)| {
+            .map(|(link, party, channel, c)| {
                 json!({
-                    "link": self.link_ids[s.link].to_string(),
-                    "party": s.party.name(),
-                    "channel": s.channel.name(),
+                    "link": self.link_ids[*link].to_string(),
+                    "party": party.name(),
+                    "channel": channel.name(),
                     "received": c.seq.received(),
                     "tags": c.tags,
                     "lost": c.seq.lost(),
@@ -499,6 +650,10 @@ impl Recorder {
             .collect();
         json!({
             "run_id": args.run_id,
+            "status": if error.is_some() { "failed" } else { "ok" },
+            "error": error.map(|e| format!("{e:#}")),
+            "subscribed": self.subscribed,
+            "stopped": self.stop_reason,
             "fsync": args.fsync.name(),
             "fsync_interval_ms": args.fsync_interval_ms,
             "files": files,

@@ -5,7 +5,8 @@
 //! alone. None of them needs a source: each is a few seconds at most.
 
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
 
 use skyclock_tests::{read_json, Run};
 use skyclock_timetags::native;
@@ -215,5 +216,59 @@ fn the_replay_drops_a1_events_flagged_as_rollovers_unless_kept() {
         };
         assert!(text.contains(said), "{text}");
         assert!(run.leftovers().is_empty());
+    }
+}
+
+/// Runs `scripts/replay ARGS` under a watchdog.
+fn scripts_replay(args: &[&str]) -> Output {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/replay");
+    let mut child = Command::new("bash")
+        .arg(script)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run scripts/replay");
+    let start = Instant::now();
+    while child.try_wait().expect("wait").is_none() {
+        if start.elapsed() > DEADLINE {
+            let _ = child.kill();
+            panic!("scripts/replay {args:?} hung");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.wait_with_output().expect("output")
+}
+
+#[test]
+fn scripts_replay_takes_the_backpressure_deadline_and_prints_only_its_help() {
+    let help = scripts_replay(&["--help"]);
+    assert!(help.status.success());
+    let text = String::from_utf8(help.stdout).unwrap();
+    assert!(text.starts_with("Hardware in the loop:"), "{text}");
+    for flag in ["--backpressure-deadline-ms MS", "--keep-flagged-a1"] {
+        assert!(text.contains(flag), "--help lacks {flag}: {text}");
+    }
+    // The comment block only: it ends with its last line, and no line of the script follows.
+    assert!(
+        text.trim_end()
+            .ends_with("then `scripts/replay DIR/*.skyc`."),
+        "{text}"
+    );
+    assert!(
+        !text.contains("lib.sh") && !text.contains("speed=real"),
+        "{text}"
+    );
+    // The flags are parsed (they take their value), so the error is the missing input, before
+    // anything is built or started.
+    for args in [
+        &["--backpressure-deadline-ms", "5000"][..],
+        &["--keep-flagged-a1"],
+    ] {
+        let out = scripts_replay(args);
+        let err = String::from_utf8(out.stderr).unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains("no INPUT given"), "{args:?}: {err}");
     }
 }

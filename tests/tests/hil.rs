@@ -5,7 +5,9 @@
 //! field of the estimates CSV; latencies are not in it).
 //!
 //! Also: a recorder killed by SIGKILL leaves files that read up to their last complete chunk,
-//! and those chunks are exactly the batches the sources' publish logs list.
+//! and those chunks are exactly the batches the sources' publish logs list. And the same photons
+//! as PTU files, which carry no link states, replay to the live estimates with a geometry
+//! service's predictions, and are flagged as unpredicted without.
 
 use std::path::Path;
 use std::time::Duration;
@@ -72,18 +74,25 @@ fn start_recorded(
 
 /// Replays `files` into a fresh correlator of a fresh run; returns the estimates CSV text.
 fn replay(tag: &str, link: &str, files: &[String], speed: &str) -> String {
-    replay_with(tag, link, files, &["--speed", speed], &[])
+    replay_with(tag, link, files, &["--speed", speed], &[], None).0
 }
 
-/// As [`replay`], with extra replay and correlator arguments.
+/// As [`replay`], with extra replay and correlator arguments, and with a geometry service
+/// predicting the link states of `predict` (for inputs that carry none). Returns the estimates
+/// CSV text and the correlator's report.
 fn replay_with(
     tag: &str,
     link: &str,
     files: &[String],
     replay_args: &[&str],
     corr_args: &[&str],
-) -> String {
+    predict: Option<&LinkArgs>,
+) -> (String, serde_json::Value) {
     let mut run = Run::new(tag, &[link], DEADLINE);
+    let geometry = predict.map(|l| {
+        let args = l.geometry(&run);
+        run.spawn("geometry", "skyclock-geometry", &args)
+    });
     let out = run.dir.join("out");
     std::fs::create_dir_all(&out).unwrap();
     // The same correlator arguments as live: it uses the replayed link states as it used the
@@ -113,12 +122,34 @@ fn replay_with(
     let r = run.spawn("replay", "skyclock-replay", &args);
     run.wait_ok(r);
     run.wait_ok(c);
+    if let Some(g) = geometry {
+        run.wait_ok(g);
+    }
     let report = read_json(&out.join("replay.json"));
     assert_eq!(report["batch_discards"], 0, "{report}");
     assert_eq!(report["state_discards"], 0, "{report}");
     let left = run.leftovers();
     assert!(left.is_empty(), "stale resources: {left:?}");
-    std::fs::read_to_string(out.join(format!("estimates-{link}.csv"))).unwrap()
+    (
+        std::fs::read_to_string(out.join(format!("estimates-{link}.csv"))).unwrap(),
+        read_json(&out.join("report.json")),
+    )
+}
+
+/// Writes the photons of native recordings as PicoQuant PTU T2 files (1 ps unit: exact) in
+/// `dir`; returns the replay inputs `FILE=LINK:PARTY:LOCAL,REMOTE`.
+fn as_ptu(files: &[String], link: &str, dir: &Path) -> Vec<String> {
+    ["a", "b"]
+        .iter()
+        .zip(files)
+        .map(|(party, f)| {
+            let tags = skyclock_timetags::native::read(&std::fs::read(f).unwrap()).unwrap();
+            let path = dir.join(format!("{party}.ptu"));
+            let one_ps = std::num::NonZeroU32::new(1).unwrap();
+            std::fs::write(&path, skyclock_timetags::ptu::write(&tags, one_ps).unwrap()).unwrap();
+            format!("{}={link}:{party}:0,1", path.display())
+        })
+        .collect()
 }
 
 #[test]
@@ -193,12 +224,13 @@ fn a_recorded_run_replays_to_the_same_estimates_bit_for_bit() {
     );
     // Two passes: the second is a restarted producer (a new epoch), so the correlator resets,
     // re-acquires on the same grid, and gives the live estimates once more.
-    let twice = replay_with(
+    let (twice, _) = replay_with(
         "hill",
         link,
         &files,
         &["--speed", "max", "--loops", "2"],
         &[],
+        None,
     );
     let rows_live: Vec<&str> = live.lines().skip(1).collect();
     let rows_twice: Vec<&str> = twice.lines().skip(1).collect();
@@ -209,6 +241,61 @@ fn a_recorded_run_replays_to_the_same_estimates_bit_for_bit() {
     );
     assert_eq!(rows_twice[..rows_live.len()], rows_live[..]);
     assert_eq!(rows_twice[rows_live.len()..], rows_live[..]);
+
+    // Foreign files (issue 17): the same photons as PTU files, which carry no link states.
+    // With the predictions of a geometry service for the same scenario and link, the replay
+    // gives the live estimates; without, the estimates lack the non-reciprocity correction of
+    // the realistic profile, and the report says the link ran without predictions.
+    let ptus = as_ptu(&files, link, &run.dir);
+    let (predicted, report) = replay_with("hilp", link, &ptus, &["--speed", "max"], &[], Some(&l));
+    assert_eq!(
+        report["links"][0]["predictions"], "range_rate_and_nonreciprocity",
+        "{report}"
+    );
+    let rows_predicted: Vec<&str> = predicted.lines().skip(1).collect();
+    // A PTU input ends at its last photon, a native one at the recorded end edge: the last
+    // interval may be missing.
+    assert!(
+        rows_predicted.len() + 1 >= rows_live.len(),
+        "{} of {} intervals",
+        rows_predicted.len(),
+        rows_live.len()
+    );
+    assert_eq!(
+        rows_predicted[..],
+        rows_live[..rows_predicted.len()],
+        "PTU files with predicted states give the live estimates"
+    );
+    let (unpredicted, report) = replay_with(
+        "hiln",
+        link,
+        &ptus,
+        &["--speed", "max"],
+        &["--no-aux"],
+        None,
+    );
+    assert_eq!(report["links"][0]["predictions"], "none", "{report}");
+    assert_eq!(report["links"][0]["predicted_states"], 0, "{report}");
+    let delta = |text: &str| -> Vec<f64> {
+        let path = run.dir.join("tmp-estimates.csv");
+        std::fs::write(&path, text).unwrap();
+        read_csv(&path)
+            .iter()
+            .filter(|r| r["status"] == "locked")
+            .map(|r| r["delta_ps"].parse().unwrap())
+            .collect()
+    };
+    let (with, without) = (delta(&predicted), delta(&unpredicted));
+    assert!(!without.is_empty());
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    // The pass carries more than 100 ps of non-reciprocity (the physics test pins it); its
+    // absence moves every estimate.
+    assert!(
+        (mean(&with) - mean(&without)).abs() > 100.0,
+        "with predictions {} ps, without {} ps",
+        mean(&with),
+        mean(&without)
+    );
 }
 
 #[test]

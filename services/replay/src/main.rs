@@ -115,8 +115,9 @@ struct Args {
     /// JSON report written at exit: batches, tags, link states, discards, pacing percentiles.
     #[arg(long)]
     report: Option<PathBuf>,
-    /// Print the inputs' links, comma-separated, and whether every input carries link states
-    /// (`states=yes|no`), then exit without publishing (for launch scripts).
+    /// Print the inputs' links, comma-separated, whether every input carries link states
+    /// (`states=yes|no`), and the time they cover (`span_s=START,DURATION`, s), then exit
+    /// without publishing (for launch scripts).
     #[arg(long)]
     print_links: bool,
 }
@@ -515,10 +516,21 @@ fn run(args: Args) -> Result<()> {
         let all_states = inputs
             .iter()
             .all(|inp| states.iter().any(|(l, v)| *l == inp.link && !v.is_empty()));
+        // The time the inputs cover, s on their clocks: what a geometry service must predict
+        // for inputs without link states (scripts/replay --link).
+        let first_ps = events
+            .iter()
+            .map(|e| e.end_ps)
+            .min()
+            .unwrap_or(0)
+            .saturating_sub(batch_ps);
+        let last_ps = events.iter().map(|e| e.end_ps).max().unwrap_or(0);
         println!(
-            "{} states={}",
+            "{} states={} span_s={},{}",
             links.join(","),
-            if all_states { "yes" } else { "no" }
+            if all_states { "yes" } else { "no" },
+            first_ps as f64 * 1e-12,
+            (last_ps.saturating_sub(first_ps)) as f64 * 1e-12
         );
         return Ok(());
     }

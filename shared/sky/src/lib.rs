@@ -22,21 +22,25 @@
 //! ```
 #![deny(missing_docs)]
 
+mod bottleneck;
 pub mod catalogue;
 pub mod constellation;
 pub mod error;
 pub mod fom;
 pub mod geometry;
+pub mod inter_orbit;
 pub mod link;
 pub mod scenario;
 pub mod shadow;
 pub mod trace;
+mod union_find;
 pub mod window;
 
 pub use constellation::{Constellation, SatId, State, Station};
 pub use error::{ScenarioError, SkyError};
 pub use fom::{figures_of_merit, Figures};
+pub use inter_orbit::InterOrbitReport;
 pub use link::{link_state, Link, LinkState};
 pub use scenario::{Scenario, REALISTIC_N_MIN};
-pub use trace::{DayAnalysis, InterOrbitReport, Mode, Progress};
+pub use trace::{DayAnalysis, Mode, Progress};
 pub use window::{Holdover, WindowKind};

@@ -12,9 +12,10 @@ use rayon::prelude::*;
 
 use crate::constellation::{Constellation, SatId, Station};
 use crate::error::SkyError;
+use crate::inter_orbit::{inter_orbit_links, orbit_is_one_clock};
 use crate::link::LinkModel;
 use crate::scenario::Scenario;
-use crate::trace::{inter_orbit_links, orbit_is_one_clock, Mode};
+use crate::trace::Mode;
 use crate::window::Holdover;
 
 /// What a shadow is asked for.

@@ -3,13 +3,15 @@
 //!
 //! [`DayAnalysis::compute`] evaluates t_bin for every station-to-satellite link and every
 //! inter-orbit conjugate link at every step of the time grid, once. Traces for any holdover and
-//! any mode are then derived from those rows by sliding minima and per-second graph searches.
+//! any mode are then derived from those rows by sliding minima and per-second graph searches
+//! (the `bottleneck` module). The inter-orbit links and their report are in [`crate::inter_orbit`].
 //! Rows are `f32` seconds: 7 significant digits are far more than a precision figure needs.
 
 use rayon::prelude::*;
 
+use crate::bottleneck::{bottleneck_traces, GroupEdge};
 use crate::constellation::{Constellation, SatId, Station};
-use crate::geometry;
+use crate::inter_orbit::{inter_orbit_links, orbit_is_one_clock, InterOrbitLink};
 use crate::link::LinkModel;
 use crate::scenario::Scenario;
 use crate::window::{sliding_min, sliding_min_segments, Holdover, Scratch, Segment};
@@ -63,17 +65,6 @@ pub trait Progress: Sync {
 
 impl Progress for () {
     fn add(&self, _units: u64) {}
-}
-
-/// An inter-orbit conjugate link: satellites (m, k) and (m', k) of neighbouring orbits.
-#[derive(Debug, Clone, PartialEq)]
-pub struct InterOrbitLink {
-    /// Party A (smaller orbit index).
-    pub a: SatId,
-    /// Party B.
-    pub b: SatId,
-    /// Whether this is the counter-rotating seam pair (N_orb - 1, 0).
-    pub seam: bool,
 }
 
 /// One day (or the scenario's grid) of raw link precision.
@@ -425,324 +416,15 @@ impl DayAnalysis {
         });
         edges
     }
-
-    /// How the orbits sync with each other in `computed` mode: per neighbouring-orbit edge, the
-    /// raw sub-ns peaks of its conjugate links and their spacing, and with holdover, how often
-    /// the edge and the whole constellation are in sync below [`EVENT_THRESHOLD_S`].
-    pub fn inter_orbit_report(&self, holdover: Holdover) -> InterOrbitReport {
-        let n = self.steps;
-        let c = &self.constellation;
-        let thr = EVENT_THRESHOLD_S as f32;
-        let offsets = holdover.offsets(self.step_s);
-        let mut edges = Vec::new();
-        let mut orbit_edges: Vec<(usize, usize, Vec<f32>)> = Vec::new();
-        let mut pairs: Vec<(usize, usize)> = self
-            .inter_orbit
-            .iter()
-            .map(|l| (l.a.orbit, l.b.orbit))
-            .collect();
-        pairs.dedup();
-        for (ma, mb) in pairs {
-            let links: Vec<usize> = (0..self.inter_orbit.len())
-                .filter(|&i| (self.inter_orbit[i].a.orbit, self.inter_orbit[i].b.orbit) == (ma, mb))
-                .collect();
-            let mut raw = vec![f32::INFINITY; n];
-            let mut best_count = vec![0usize; c.sats_per_orbit];
-            for (t, r) in raw.iter_mut().enumerate() {
-                let mut best = (f32::INFINITY, None);
-                for (j, &i) in links.iter().enumerate() {
-                    let v = self.isl_row(i)[t];
-                    if v < best.0 {
-                        best = (v, Some(j));
-                    }
-                }
-                *r = best.0;
-                if let (true, Some(j)) = (best.0 < thr, best.1) {
-                    best_count[j] += 1;
-                }
-            }
-            let peaks = runs_below(&raw, thr);
-            let spacing_min = if peaks.len() > 1 {
-                Some(
-                    (peaks[peaks.len() - 1].0 - peaks[0].0) as f64 * self.step_s
-                        / 60.0
-                        / (peaks.len() - 1) as f64,
-                )
-            } else {
-                None
-            };
-            let sub_ns_steps = raw.iter().filter(|v| **v < thr).count();
-            let windowed = match offsets {
-                Some((b, f)) => {
-                    let mut w = vec![0.0; n];
-                    sliding_min(&raw, b, f, &mut w, &mut Scratch::default());
-                    w
-                }
-                None => vec![f32::INFINITY; n],
-            };
-            let synced = windowed.iter().filter(|v| **v < thr).count();
-            let busiest = best_count
-                .iter()
-                .enumerate()
-                .max_by_key(|(_, n)| **n)
-                .filter(|(_, n)| **n > 0)
-                .map(|(j, _)| (self.inter_orbit[links[j]].a, self.inter_orbit[links[j]].b));
-            edges.push(OrbitEdgeReport {
-                orbits: (ma, mb),
-                seam: self.inter_orbit[links[0]].seam,
-                sub_ns_peaks: peaks.len(),
-                mean_peak_spacing_min: spacing_min,
-                sub_ns_fraction_pct: 100.0 * sub_ns_steps as f64 / n as f64,
-                synced_fraction_pct: 100.0 * synced as f64 / n as f64,
-                busiest_link: busiest,
-            });
-            orbit_edges.push((ma, mb, windowed));
-        }
-        // All orbits in sync: the orbit graph's sub-ns edges connect every orbit.
-        let mut all = 0usize;
-        for t in 0..n {
-            let mut uf = UnionFind::new(c.orbits);
-            for (a, b, w) in &orbit_edges {
-                if w[t] < thr {
-                    uf.union(*a, *b);
-                }
-            }
-            if uf.components == 1 {
-                all += 1;
-            }
-        }
-        InterOrbitReport {
-            holdover_s: holdover.tau_s,
-            edges,
-            all_orbits_synced_pct: 100.0 * all as f64 / n as f64,
-        }
-    }
-}
-
-/// Maximal runs `(start, end_exclusive)` of samples below `thr`.
-pub fn runs_below(x: &[f32], thr: f32) -> Vec<(usize, usize)> {
-    let mut out = Vec::new();
-    let mut start = None;
-    for (i, v) in x.iter().enumerate() {
-        match (*v < thr, start) {
-            (true, None) => start = Some(i),
-            (false, Some(s)) => {
-                out.push((s, i));
-                start = None;
-            }
-            _ => {}
-        }
-    }
-    if let Some(s) = start {
-        out.push((s, x.len()));
-    }
-    out
-}
-
-/// One neighbouring-orbit edge of the computed master clock.
-#[derive(Debug, Clone, PartialEq)]
-pub struct OrbitEdgeReport {
-    /// The two orbits (m, m').
-    pub orbits: (usize, usize),
-    /// Whether this is the counter-rotating seam.
-    pub seam: bool,
-    /// Number of separate raw sub-ns peaks of the edge's best conjugate link.
-    pub sub_ns_peaks: usize,
-    /// Mean spacing between peak starts, minutes.
-    pub mean_peak_spacing_min: Option<f64>,
-    /// Share of the grid with a raw sub-ns link, %.
-    pub sub_ns_fraction_pct: f64,
-    /// Share of the grid where the edge is in sync with holdover, %.
-    pub synced_fraction_pct: f64,
-    /// The conjugate link that was the best sub-ns link most often.
-    pub busiest_link: Option<(SatId, SatId)>,
-}
-
-/// How often the orbits are in sync, and through which links (computed mode).
-#[derive(Debug, Clone, PartialEq)]
-pub struct InterOrbitReport {
-    /// The holdover, s.
-    pub holdover_s: f64,
-    /// One entry per neighbouring-orbit edge.
-    pub edges: Vec<OrbitEdgeReport>,
-    /// Share of the grid where every orbit is connected by in-sync edges, %.
-    pub all_orbits_synced_pct: f64,
-}
-
-/// An edge between two clock groups, with its windowed t_bin row.
-#[derive(Debug, Clone)]
-struct GroupEdge {
-    a: usize,
-    b: usize,
-    t_bin_s: Vec<f32>,
-}
-
-/// Whether the neighbouring satellites of orbit `m` see each other, which makes the orbit one
-/// clock (same-orbit links are exact, v_rad = 0). Circular orbits make this time-independent.
-pub(crate) fn orbit_is_one_clock(s: &Scenario, c: &Constellation, m: usize) -> bool {
-    let n = c.sats_per_orbit;
-    let clearance = s.earth.radius_m + s.link.sat_link_clearance_m;
-    n == 1
-        || (1..=n).all(|k| {
-            let a = c.state(SatId { orbit: m, index: k }, 0.0).pos_eci_m;
-            let b = c
-                .state(
-                    SatId {
-                        orbit: m,
-                        index: k % n + 1,
-                    },
-                    0.0,
-                )
-                .pos_eci_m;
-            geometry::sat_visible(&a, &b, clearance)
-        })
-}
-
-/// The conjugate links between neighbouring orbits m and m+1 (and the seam, if enabled).
-pub(crate) fn inter_orbit_links(s: &Scenario, c: &Constellation) -> Vec<InterOrbitLink> {
-    let mut out = Vec::new();
-    let mut add = |ma: usize, mb: usize, seam: bool| {
-        for k in 1..=c.sats_per_orbit {
-            let (x, y) = (
-                SatId {
-                    orbit: ma,
-                    index: k,
-                },
-                SatId {
-                    orbit: mb,
-                    index: k,
-                },
-            );
-            let (a, b) = if x <= y { (x, y) } else { (y, x) };
-            out.push(InterOrbitLink { a, b, seam });
-        }
-    };
-    for m in 0..c.orbits.saturating_sub(1) {
-        add(m, m + 1, false);
-    }
-    if s.constellation.seam_links && c.orbits > 2 {
-        add(0, c.orbits - 1, true);
-    }
-    out
-}
-
-/// A union-find over `n` nodes.
-struct UnionFind {
-    parent: Vec<usize>,
-    components: usize,
-}
-
-impl UnionFind {
-    fn new(n: usize) -> Self {
-        UnionFind {
-            parent: (0..n).collect(),
-            components: n,
-        }
-    }
-
-    fn find(&mut self, mut x: usize) -> usize {
-        while self.parent[x] != x {
-            self.parent[x] = self.parent[self.parent[x]];
-            x = self.parent[x];
-        }
-        x
-    }
-
-    /// Joins the sets of `a` and `b`; returns the new root and the absorbed root, or `None` if
-    /// they were already joined.
-    fn union(&mut self, a: usize, b: usize) -> Option<(usize, usize)> {
-        let (ra, rb) = (self.find(a), self.find(b));
-        if ra == rb {
-            return None;
-        }
-        self.parent[rb] = ra;
-        self.components -= 1;
-        Some((ra, rb))
-    }
-}
-
-/// Bottleneck (minimax) path values between station pairs, per step, over a graph whose nodes
-/// are the clock groups and the stations. Station `i` joins group `g` with weight
-/// `rows[i][g][t]`; groups join each other through `edges`. Per step this is Kruskal's
-/// algorithm: the weight at which two stations first fall into one component is the
-/// bottleneck of the best path between them (a minimum spanning tree holds every minimax path).
-fn bottleneck_traces(
-    n: usize,
-    ngroups: usize,
-    rows: &[Vec<f32>],
-    edges: &[GroupEdge],
-    pairs: &[(usize, usize)],
-) -> Vec<Vec<f32>> {
-    let nst = rows.len();
-    let chunk = 2048;
-    let mut time_major = vec![f32::INFINITY; n * pairs.len()];
-    time_major
-        .par_chunks_mut(chunk * pairs.len().max(1))
-        .enumerate()
-        .for_each(|(ci, out)| {
-            let mut list: Vec<(f32, usize, usize)> = Vec::new();
-            let mut merged = vec![f32::INFINITY; nst * nst];
-            let mut members: Vec<Vec<usize>> = Vec::new();
-            for (j, out_t) in out.chunks_mut(pairs.len().max(1)).enumerate() {
-                let t = ci * chunk + j;
-                list.clear();
-                for (s, r) in rows.iter().enumerate() {
-                    for g in 0..ngroups {
-                        let v = r[g * n + t];
-                        if v.is_finite() {
-                            list.push((v, ngroups + s, g));
-                        }
-                    }
-                }
-                for e in edges {
-                    let v = e.t_bin_s[t];
-                    if v.is_finite() {
-                        list.push((v, e.a, e.b));
-                    }
-                }
-                list.sort_unstable_by(|x, y| x.0.total_cmp(&y.0));
-                let mut uf = UnionFind::new(ngroups + nst);
-                members.clear();
-                members.extend((0..ngroups + nst).map(|i| {
-                    if i >= ngroups {
-                        vec![i - ngroups]
-                    } else {
-                        Vec::new()
-                    }
-                }));
-                merged.fill(f32::INFINITY);
-                for &(w, x, y) in &list {
-                    if let Some((root, gone)) = uf.union(x, y) {
-                        let moved = std::mem::take(&mut members[gone]);
-                        for &p in &moved {
-                            for &q in &members[root] {
-                                merged[p * nst + q] = w;
-                                merged[q * nst + p] = w;
-                            }
-                        }
-                        members[root].extend(moved);
-                    }
-                }
-                for (o, &(a, b)) in out_t.iter_mut().zip(pairs) {
-                    *o = merged[a * nst + b];
-                }
-            }
-        });
-    let mut out = vec![vec![0f32; n]; pairs.len()];
-    for (t, row) in time_major.chunks(pairs.len().max(1)).enumerate() {
-        for (p, v) in row.iter().enumerate() {
-            out[p][t] = *v;
-        }
-    }
-    out
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::window::WindowKind;
 
-    fn short_day(name: &str, duration_s: f64, cities: &[&str]) -> DayAnalysis {
+    /// A day analysis of `cities` over the first `duration_s` of a built-in scenario.
+    pub(crate) fn short_day(name: &str, duration_s: f64, cities: &[&str]) -> DayAnalysis {
         let mut s = Scenario::builtin(name).unwrap();
         s.time.duration_s = duration_s;
         let stations = cities
@@ -820,23 +502,5 @@ mod tests {
                 assert!(computed[0][t] <= intra[0][t]);
             }
         }
-    }
-
-    #[test]
-    fn conjugate_links_peak_every_few_minutes() {
-        let d = short_day("master-clock", 86_400.0, &["New York"]);
-        let r = d.inter_orbit_report(Holdover::new(300.0, WindowKind::Centered).unwrap());
-        assert_eq!(r.edges.len(), 4);
-        for e in &r.edges {
-            let spacing = e.mean_peak_spacing_min.unwrap();
-            // The paper: sub-ns inter-orbit peaks about every 4.5 min.
-            assert!((4.0..=5.0).contains(&spacing), "{:?}", e);
-            assert!(e.synced_fraction_pct > 99.0, "{:?}", e);
-        }
-        assert!(
-            r.all_orbits_synced_pct > 99.0,
-            "{}",
-            r.all_orbits_synced_pct
-        );
     }
 }

@@ -16,6 +16,7 @@ use crate::inter_orbit::{inter_orbit_links, orbit_is_one_clock};
 use crate::link::LinkModel;
 use crate::scenario::Scenario;
 use crate::trace::Mode;
+use crate::union_find::UnionFind;
 use crate::window::Holdover;
 
 /// What a shadow is asked for.
@@ -208,25 +209,11 @@ fn shadow_groups(
         Mode::MasterClock => (vec![0; c.len()], vec!["all".into()]),
         Mode::IntraOrbit | Mode::Computed => {
             // Start from orbits (or single satellites of orbits that are not one clock).
-            let mut uf: Vec<usize> = (0..c.len()).collect();
-            fn find(uf: &mut [usize], mut x: usize) -> usize {
-                while uf[x] != x {
-                    uf[x] = uf[uf[x]];
-                    x = uf[x];
-                }
-                x
-            }
-            let join = |uf: &mut Vec<usize>, a: usize, b: usize| {
-                let (ra, rb) = (find(uf, a), find(uf, b));
-                if ra != rb {
-                    uf[rb.max(ra)] = ra.min(rb);
-                }
-            };
+            let mut uf = UnionFind::new(c.len());
             for m in 0..c.orbits {
                 if orbit_is_one_clock(s, c, m) {
                     for k in 2..=c.sats_per_orbit {
-                        join(
-                            &mut uf,
+                        uf.union(
                             c.flat(SatId { orbit: m, index: 1 }),
                             c.flat(SatId { orbit: m, index: k }),
                         );
@@ -241,11 +228,11 @@ fn shadow_groups(
                         .map(|&u| model.t_bin_s(&c.state(l.a, u), &c.state(l.b, u)))
                         .fold(f64::INFINITY, f64::min);
                     if best < req.threshold_s {
-                        join(&mut uf, c.flat(l.a), c.flat(l.b));
+                        uf.union(c.flat(l.a), c.flat(l.b));
                     }
                 }
             }
-            let roots: Vec<usize> = (0..c.len()).map(|f| find(&mut uf, f)).collect();
+            let roots: Vec<usize> = (0..c.len()).map(|f| uf.find(f)).collect();
             let mut ids: Vec<usize> = roots.clone();
             ids.sort_unstable();
             ids.dedup();

@@ -119,6 +119,31 @@ fn fom_accepts_coordinates_and_lists_all_pairs() {
     assert_eq!(arr.as_array().unwrap().len(), 78);
 }
 
+/// Computed mode searches the constellation's graph per pair, so a pair's figures are the same
+/// asked alone and within --all-pairs (the other stations are never relays).
+#[test]
+fn computed_pair_alone_matches_its_all_pairs_row() {
+    let base = [
+        "fom",
+        "--scenario",
+        "master-clock",
+        "--mode",
+        "computed",
+        "--format",
+        "json",
+    ];
+    let alone = json(&[&base[..], &["--pair", "New York", "--pair", "Madrid"]].concat());
+    let all = json(&[&base[..], &["--all-pairs"]].concat());
+    let row = all
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["pair"] == serde_json::json!(["New York", "Madrid"]))
+        .expect("a New York - Madrid row");
+    assert_eq!(row, &alone);
+    assert!(alone["events"].as_u64().unwrap() > 0, "{alone}");
+}
+
 #[test]
 fn bad_scenario_file_names_field_value_and_range() {
     let d = temp_dir("bad-scenario");

@@ -444,6 +444,40 @@ pub(crate) mod tests {
         }
     }
 
+    /// A pair's trace is the constellation's (model.md section 4): the same whether it is asked
+    /// for alone or with other stations in the request, which are never relays.
+    #[test]
+    fn a_pair_alone_and_among_others_has_one_trace() {
+        let cities = [
+            "New York",
+            "Madrid",
+            "London",
+            "Seattle",
+            "Beijing",
+            "Sydney",
+            "Cape Town",
+        ];
+        let many = short_day("master-clock", 6.0 * 3600.0, &cities);
+        let alone = short_day("master-clock", 6.0 * 3600.0, &cities[..2]);
+        let h = Holdover::new(600.0, WindowKind::Centered).unwrap();
+        let pairs: Vec<(usize, usize)> = (0..cities.len())
+            .flat_map(|a| (a + 1..cities.len()).map(move |b| (a, b)))
+            .collect();
+        for m in Mode::ALL {
+            let all = many.pair_traces(h, m, &pairs, &());
+            let one = alone.pair_traces(h, m, &[(0, 1)], &());
+            assert_eq!(all[0], one[0], "{m:?}");
+            // New York - Madrid shares no orbit's shadow (model.md section 6), but syncs through
+            // the constellation.
+            let synced = one[0].iter().any(|v| v.is_finite());
+            assert_eq!(
+                synced,
+                matches!(m, Mode::MasterClock | Mode::Computed),
+                "{m:?}"
+            );
+        }
+    }
+
     /// With every orbit one clock and perfect inter-orbit links, computed mode must equal the
     /// master clock; with no inter-orbit links it must equal intra-orbit. Checked against the
     /// brute-force forms of model.md section 4.

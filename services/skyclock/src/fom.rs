@@ -52,7 +52,7 @@ pub struct FomRow {
     pub visible: bool,
     /// Mean precision P over events (or over steps below 10 us without events).
     pub avg_precision: Option<f64>,
-    /// Longest spacing between sub-ns events, minutes.
+    /// Longest spacing between sub-ns events, minutes; null below two events (the table's n/a).
     pub largest_gap_min: Option<f64>,
     /// Share of the day with sub-ns sync, %.
     pub connected_fraction_pct: Option<f64>,

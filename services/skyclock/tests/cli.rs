@@ -144,6 +144,42 @@ fn computed_pair_alone_matches_its_all_pairs_row() {
     assert!(alone["events"].as_u64().unwrap() > 0, "{alone}");
 }
 
+/// Beijing - New Delhi with one satellite and tau = 30 s has a single sub-ns second in the day:
+/// no spacing between events, so the gap is null in JSON and n/a in the table, not 0 (which
+/// would read as a continuous link).
+#[test]
+fn fom_single_event_has_no_gap() {
+    let args = [
+        "fom",
+        "--scenario",
+        "single-orbit",
+        "--pair",
+        "Beijing",
+        "--pair",
+        "New Delhi",
+        "--holdover-min",
+        "0.5",
+        "--mode",
+        "disconnected",
+    ];
+    let v = json(&[&args[..], &["--format", "json"]].concat());
+    assert_eq!(v["events"], 1, "{v}");
+    assert!(v["largest_gap_min"].is_null(), "{v}");
+    assert!(v["connected_fraction_pct"].as_f64().unwrap() > 0.0, "{v}");
+    let out = skyclock(&args);
+    assert!(out.status.success());
+    let table = String::from_utf8_lossy(&out.stdout);
+    let row = table
+        .lines()
+        .find(|l| l.starts_with("Beijing - New Delhi"))
+        .expect("the pair's row");
+    let cells: Vec<&str> = row["Beijing - New Delhi".len()..]
+        .split_whitespace()
+        .collect();
+    assert_eq!(cells[1], "n/a", "{table}");
+    assert_eq!(cells[3], "1", "{table}");
+}
+
 #[test]
 fn bad_scenario_file_names_field_value_and_range() {
     let d = temp_dir("bad-scenario");

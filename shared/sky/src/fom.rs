@@ -18,7 +18,8 @@ pub struct Figures {
     /// events; `None` when invisible or when not even that exists.
     pub avg_precision: Option<f64>,
     /// Longest spacing between consecutive events, minutes (the day's ends are not counted);
-    /// `None` without events (the paper's "n/a").
+    /// `None` below two events, which have no spacing (the paper's "n/a" without events). A
+    /// single event is not a continuous link, whose gap is one step.
     pub largest_gap_min: Option<f64>,
     /// Events as a share of the grid, %; `None` without events.
     pub connected_fraction_pct: Option<f64>,
@@ -33,7 +34,8 @@ pub struct Figures {
 ///   perfect path, possible only without a floor) have infinite precision and are left out of
 ///   the mean but counted as events.
 /// - Largest gap: the longest spacing `t_(i+1) - t_i` between consecutive events, in minutes, so
-///   a continuous run reads one step (1/60 min on a 1 s grid).
+///   a continuous run reads one step (1/60 min on a 1 s grid); `None` with fewer than two
+///   events, as there is no spacing to measure.
 /// - Connected fraction: events / steps, in %.
 pub fn figures_of_merit(trace_s: &[f32], step_s: f64) -> Figures {
     let visible = trace_s.iter().any(|v| v.is_finite());
@@ -81,7 +83,7 @@ pub fn figures_of_merit(trace_s: &[f32], step_s: f64) -> Figures {
     Figures {
         visible,
         avg_precision: mean_p(EVENT_THRESHOLD_S),
-        largest_gap_min: Some(gap as f64 * step_s / 60.0),
+        largest_gap_min: (events >= 2).then(|| gap as f64 * step_s / 60.0),
         connected_fraction_pct: Some(100.0 * events as f64 / trace_s.len() as f64),
         events,
     }
@@ -109,6 +111,21 @@ mod tests {
         assert!((f.avg_precision.unwrap() - 10.0).abs() < 1e-5);
         assert!((f.largest_gap_min.unwrap() - 61.0 / 60.0).abs() < 1e-12);
         assert!((f.connected_fraction_pct.unwrap() - 100.0 * 20.0 / 120.0).abs() < 1e-12);
+    }
+
+    /// One sub-ns second in a day: an event, but no spacing between events, so no gap (a gap of
+    /// 0 would read as a continuous link). Two events a minute apart have a gap of 1 min.
+    #[test]
+    fn a_single_event_has_no_gap() {
+        let mut t = vec![1e-6f32; 86_400];
+        t[5000] = 1e-10;
+        let f = figures_of_merit(&t, 1.0);
+        assert_eq!(f.events, 1);
+        assert_eq!(f.largest_gap_min, None);
+        assert!((f.connected_fraction_pct.unwrap() - 100.0 / 86_400.0).abs() < 1e-12);
+        assert!((f.avg_precision.unwrap() - 10.0).abs() < 1e-5);
+        t[5060] = 1e-10;
+        assert_eq!(figures_of_merit(&t, 1.0).largest_gap_min, Some(1.0));
     }
 
     #[test]

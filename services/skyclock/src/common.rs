@@ -25,12 +25,50 @@ pub fn load_scenario(name_or_path: &str) -> Result<Scenario> {
     Scenario::from_toml_str(&text).with_context(|| format!("in scenario file {}", path.display()))
 }
 
-/// Parses station arguments (catalogue names or `LAT,LON`).
-pub fn parse_stations(texts: &[String], s: &Scenario) -> Result<Vec<Station>> {
-    texts
+/// Parses the two `--pair` stations (catalogue names or `LAT,LON`), refusing anything but two
+/// different places. `alternative` ends the count error (e.g. ", or use --all-pairs").
+pub fn parse_pair(texts: &[String], s: &Scenario, alternative: &str) -> Result<Vec<Station>> {
+    if texts.len() != 2 {
+        bail!(
+            "give exactly two stations with --pair A --pair B (got {}){alternative}",
+            texts.len()
+        );
+    }
+    let stations = texts
         .iter()
         .map(|t| Station::parse(t, s).map_err(anyhow::Error::from))
-        .collect()
+        .collect::<Result<Vec<Station>>>()?;
+    let (a, b) = (&stations[0], &stations[1]);
+    if same_place(a, b) {
+        bail!(
+            "--pair {:?} and --pair {:?} are one station ({} at {:.4}, {:.4} deg): a pair needs \
+             two different stations",
+            texts[0],
+            texts[1],
+            a.name,
+            a.lat_rad.to_degrees(),
+            a.lon_rad.to_degrees()
+        );
+    }
+    Ok(stations)
+}
+
+/// Whether two stations stand at one place: their unit position vectors (model.md section 2)
+/// agree to 1e-9 (6 mm on Earth), so that longitude 0 and 360, or any longitude at a pole, are
+/// one place.
+fn same_place(a: &Station, b: &Station) -> bool {
+    let unit = |s: &Station| {
+        let (sl, cl) = s.lat_rad.sin_cos();
+        let (so, co) = s.lon_rad.sin_cos();
+        [cl * co, cl * so, sl]
+    };
+    let (u, v) = (unit(a), unit(b));
+    u.iter()
+        .zip(&v)
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        .sqrt()
+        < 1e-9
 }
 
 /// Flags `skyclock scenario` takes.

@@ -17,8 +17,14 @@ pub struct Args {
     /// Built-in scenario (single-orbit, master-clock, realistic) or a TOML scenario file.
     #[arg(long, default_value = "single-orbit")]
     pub scenario: String,
-    /// A station of the pair: catalogue name or LAT,LON in degrees. Give it twice.
-    #[arg(long = "pair", value_name = "STATION", num_args = 1)]
+    /// A station of the pair: catalogue name or LAT,LON in degrees (a leading minus is a
+    /// coordinate, not a flag). Give it twice, for two different stations.
+    #[arg(
+        long = "pair",
+        value_name = "STATION",
+        num_args = 1,
+        allow_hyphen_values = true
+    )]
     pub pair: Vec<String>,
     /// Every pair of the scenario's stations instead of --pair.
     #[arg(long, conflicts_with = "pair")]
@@ -116,13 +122,8 @@ pub fn run(a: Args) -> Result<()> {
             .collect();
         (st, pairs)
     } else {
-        if a.pair.len() != 2 {
-            bail!(
-                "give exactly two stations with --pair A --pair B (got {}), or use --all-pairs",
-                a.pair.len()
-            );
-        }
-        (common::parse_stations(&a.pair, &scenario)?, vec![(0, 1)])
+        let stations = common::parse_pair(&a.pair, &scenario, ", or use --all-pairs")?;
+        (stations, vec![(0, 1)])
     };
     if pairs.is_empty() {
         bail!("the scenario has fewer than two stations, so it has no pairs");

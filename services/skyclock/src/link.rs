@@ -22,8 +22,9 @@ pub struct Args {
     /// Built-in scenario (single-orbit, master-clock, realistic) or a TOML scenario file.
     #[arg(long, default_value = "single-orbit")]
     pub scenario: String,
-    /// Ground station (party A): catalogue name or LAT,LON in degrees.
-    #[arg(long, default_value = "New York")]
+    /// Ground station (party A): catalogue name or LAT,LON in degrees (a leading minus is a
+    /// coordinate, not a flag).
+    #[arg(long, default_value = "New York", allow_hyphen_values = true)]
     pub station: String,
     /// Satellite (party B), M:K (orbit from 0, satellite from 1).
     #[arg(long, default_value = "0:3")]

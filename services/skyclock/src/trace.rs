@@ -3,7 +3,7 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use skyclock_sky::link::precision;
 use skyclock_sky::{figures_of_merit, Mode};
 
@@ -22,8 +22,15 @@ pub struct Args {
     /// Built-in scenario (single-orbit, master-clock, realistic) or a TOML scenario file.
     #[arg(long, default_value = "single-orbit")]
     pub scenario: String,
-    /// A station of the pair: catalogue name or LAT,LON in degrees. Give it twice.
-    #[arg(long = "pair", value_name = "STATION", required = true, num_args = 1)]
+    /// A station of the pair: catalogue name or LAT,LON in degrees (a leading minus is a
+    /// coordinate, not a flag). Give it twice, for two different stations.
+    #[arg(
+        long = "pair",
+        value_name = "STATION",
+        required = true,
+        num_args = 1,
+        allow_hyphen_values = true
+    )]
     pub pair: Vec<String>,
     /// Satellite clock holdover tau, minutes.
     #[arg(long, default_value_t = 10.0, value_name = "MIN")]
@@ -41,12 +48,6 @@ pub struct Args {
 
 /// Runs `skyclock trace`.
 pub fn run(a: Args) -> Result<()> {
-    if a.pair.len() != 2 {
-        bail!(
-            "give exactly two stations with --pair A --pair B (got {})",
-            a.pair.len()
-        );
-    }
     let scenario = common::load_scenario(&a.scenario)?;
     let holdover = common::holdover(a.holdover_min, a.window)?;
     let modes: Vec<Mode> = if a.mode.is_empty() {
@@ -54,7 +55,7 @@ pub fn run(a: Args) -> Result<()> {
     } else {
         a.mode.iter().map(|m| m.mode()).collect()
     };
-    let stations = common::parse_stations(&a.pair, &scenario)?;
+    let stations = common::parse_pair(&a.pair, &scenario, "")?;
     let names = [stations[0].name.clone(), stations[1].name.clone()];
     let day = fom::analyse(&scenario, stations);
     let bar = Bar::new(modes.len() as u64, "pair traces");

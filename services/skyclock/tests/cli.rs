@@ -7,14 +7,19 @@ use common::skyclock;
 
 use std::path::PathBuf;
 
-fn json(args: &[&str]) -> serde_json::Value {
+/// Runs `skyclock ARGS` and asserts that it succeeds, showing its stderr if not.
+fn ok(args: &[&str]) -> std::process::Output {
     let out = skyclock(args);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&out.stdout).expect("JSON on stdout")
+    out
+}
+
+fn json(args: &[&str]) -> serde_json::Value {
+    serde_json::from_slice(&ok(args).stdout).expect("JSON on stdout")
 }
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -180,6 +185,76 @@ fn fom_single_event_has_no_gap() {
     assert_eq!(cells[3], "1", "{table}");
 }
 
+/// A station as LAT,LON with a negative latitude is a coordinate, not a flag, wherever the CLI
+/// takes a station: Sydney as -33.8688,151.2093 gives the catalogue Sydney's figures.
+#[test]
+fn stations_take_negative_coordinates() {
+    let fom = |b: &str| {
+        json(&[
+            "fom",
+            "--scenario",
+            "master-clock",
+            "--pair",
+            b,
+            "--pair",
+            "Cape Town",
+            "--mode",
+            "master-clock",
+            "--format",
+            "json",
+        ])
+    };
+    let (by_coord, by_name) = (fom("-33.8688,151.2093"), fom("Sydney"));
+    assert_eq!(by_coord["pair"][0], "-33.8688,151.2093");
+    assert_eq!(by_coord["visible"], true);
+    for k in [
+        "avg_precision",
+        "largest_gap_min",
+        "connected_fraction_pct",
+        "events",
+    ] {
+        assert_eq!(by_coord[k], by_name[k], "{k}: {by_coord} vs {by_name}");
+    }
+    let d = temp_dir("negative-trace");
+    ok(&[
+        "trace",
+        "--pair",
+        "-33.8688,151.2093",
+        "--pair",
+        "-41.4689,-72.9411",
+        "--mode",
+        "master-clock",
+        "--out-dir",
+        d.to_str().unwrap(),
+    ]);
+    assert!(d
+        .join("trace-33-8688-151-2093-41-4689-72-9411.csv")
+        .exists());
+    let (by_coord, by_name) = (link_json("-33.8688,151.2093"), link_json("Sydney"));
+    for k in ["visible", "status", "predicted_tbin_ps"] {
+        assert_eq!(by_coord[k], by_name[k], "{k}: {by_coord} vs {by_name}");
+    }
+}
+
+/// A pair of one station with itself (any spelling, or its coordinates) is refused.
+#[test]
+fn a_pair_of_one_station_is_refused() {
+    for (a, b) in [
+        ("New York", "NEW-YORK"),
+        ("New York", "40.7128,-74.0060"),
+        ("10,0", "10,360"),
+    ] {
+        let d = temp_dir("one-station");
+        let trace_out = ["--out-dir", d.to_str().unwrap()];
+        for (cmd, extra) in [("fom", &[][..]), ("trace", &trace_out[..])] {
+            let out = skyclock(&[&[cmd, "--pair", a, "--pair", b][..], extra].concat());
+            assert!(!out.status.success(), "{cmd} {a} {b}");
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(err.contains("one station"), "{cmd} {a} {b}: {err}");
+        }
+    }
+}
+
 #[test]
 fn bad_scenario_file_names_field_value_and_range() {
     let d = temp_dir("bad-scenario");
@@ -219,7 +294,7 @@ fn bad_scenario_file_names_field_value_and_range() {
 #[test]
 fn trace_writes_csv_and_png() {
     let d = temp_dir("trace");
-    let out = skyclock(&[
+    ok(&[
         "trace",
         "--pair",
         "New York",
@@ -234,11 +309,6 @@ fn trace_writes_csv_and_png() {
         "--out-dir",
         d.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let csv = std::fs::read_to_string(d.join("trace-new-york-montreal.csv")).unwrap();
     let mut lines = csv.lines();
     assert_eq!(
@@ -266,7 +336,7 @@ fn trace_writes_csv_and_png() {
 #[test]
 fn shadow_writes_grid_and_map() {
     let d = temp_dir("shadow");
-    let out = skyclock(&[
+    ok(&[
         "shadow",
         "--scenario",
         "single-orbit",
@@ -281,11 +351,6 @@ fn shadow_writes_grid_and_map() {
         "--out-dir",
         d.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let csv = std::fs::read_to_string(d.join("shadow-single-orbit-0s.csv")).unwrap();
     let rows: Vec<&str> = csv.lines().skip(1).collect();
     assert_eq!(rows.len(), 36 * 72);
@@ -315,15 +380,14 @@ fn paper_reproduces_every_reference() {
     assert!(!text.contains("DIFFERS"), "{text}");
 }
 
-#[test]
-fn link_reports_failure_with_reason_and_nulls() {
-    // At t = 1 s satellite 0:3 is below New York's horizon.
-    let v = json(&[
+/// `skyclock link` of satellite 0:3 (single orbit) and `station` at t = 1 s, as JSON.
+fn link_json(station: &str) -> serde_json::Value {
+    json(&[
         "link",
         "--scenario",
         "single-orbit",
         "--station",
-        "New York",
+        station,
         "--sat",
         "0:3",
         "--at-s",
@@ -334,7 +398,13 @@ fn link_reports_failure_with_reason_and_nulls() {
         "10",
         "--format",
         "json",
-    ]);
+    ])
+}
+
+#[test]
+fn link_reports_failure_with_reason_and_nulls() {
+    // At t = 1 s satellite 0:3 is below New York's horizon.
+    let v = link_json("New York");
     assert_eq!(v["visible"], false);
     assert_eq!(v["status"], "failed");
     assert!(v["reason"].is_string(), "{v}");

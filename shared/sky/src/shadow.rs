@@ -45,7 +45,16 @@ pub struct ShadowGrid {
     pub lon_deg: Vec<f64>,
     /// Best t_bin of each cell through any group, s, `[lat][lon]`; infinite where none.
     pub best_t_bin_s: Vec<f32>,
-    /// The group that gives each cell its best t_bin, when that is below the threshold.
+    /// The group whose shadow holds each cell; where several groups' shadows overlap, the one
+    /// whose satellites pass nearest the cell during the window (smallest range while in view).
+    /// `None` outside every shadow.
+    ///
+    /// Not the group with the smallest best t_bin: a group's best t_bin in the window is that of
+    /// the 1 s step nearest its pass's zero of v_rad (t_bin is proportional to |v_rad|, model.md
+    /// section 1), so where shadows overlap, which of them is smallest is decided by where the
+    /// steps fall, not by the geometry, and changes from cell to cell (salt-and-pepper maps). The
+    /// nearest pass is a smooth function of position and the strongest link (eta falls with
+    /// range, model.md section 3).
     pub group: Vec<Option<u32>>,
     /// How many groups' shadows cover each cell.
     pub covering: Vec<u16>,
@@ -97,13 +106,15 @@ pub fn shadow(s: &Scenario, req: ShadowRequest) -> Result<ShadowGrid, SkyError> 
         .flat_map(|&lat| lon_deg.iter().map(move |&lon| (lat, lon)))
         .map(|(lat, lon)| Station::new("cell", lat, lon, s))
         .collect();
-    // Best t_bin of each cell through each satellite, over the window.
-    let per_sat: Vec<Vec<f32>> = (0..c.len())
+    // Best t_bin of each cell through each satellite over the window, and the nearest the
+    // satellite comes while the cell sees it (m).
+    let per_sat: Vec<(Vec<f32>, Vec<f32>)> = (0..c.len())
         .into_par_iter()
         .map(|flat| {
             let id = c.id(flat);
             let model = LinkModel::ground(s, c.telescope_m(id));
             let mut best = vec![f32::INFINITY; nlat * nlon];
+            let mut nearest = vec![f32::INFINITY; nlat * nlon];
             for &u in &window {
                 let sat = c.state(id, u);
                 let p = sat.pos_eci_m;
@@ -134,12 +145,17 @@ pub fn shadow(s: &Scenario, req: ShadowRequest) -> Result<ShadowGrid, SkyError> 
                     };
                     for j in lo..=hi {
                         let cell = i * nlon + j.rem_euclid(nlon as i64) as usize;
-                        let v = model.t_bin_s(&stations[cell].state(u), &sat) as f32;
-                        best[cell] = best[cell].min(v);
+                        let ground = stations[cell].state(u);
+                        let v = model.t_bin_s(&ground, &sat) as f32;
+                        if v.is_finite() {
+                            best[cell] = best[cell].min(v);
+                            let range_m = (ground.pos_eci_m - p).norm() as f32;
+                            nearest[cell] = nearest[cell].min(range_m);
+                        }
                     }
                 }
             }
-            best
+            (best, nearest)
         })
         .collect();
 
@@ -148,9 +164,14 @@ pub fn shadow(s: &Scenario, req: ShadowRequest) -> Result<ShadowGrid, SkyError> 
     let ngroups = group_names.len();
     let ncells = nlat * nlon;
     let mut per_group = vec![f32::INFINITY; ngroups * ncells];
-    for (flat, row) in per_sat.iter().enumerate() {
+    let mut nearest_m = vec![f32::INFINITY; ngroups * ncells];
+    for (flat, (t_bin, range)) in per_sat.iter().enumerate() {
         let g = group_of_sat[flat] as usize;
-        for (o, v) in per_group[g * ncells..(g + 1) * ncells].iter_mut().zip(row) {
+        let cells = g * ncells..(g + 1) * ncells;
+        for (o, v) in per_group[cells.clone()].iter_mut().zip(t_bin) {
+            *o = o.min(*v);
+        }
+        for (o, v) in nearest_m[cells].iter_mut().zip(range) {
             *o = o.min(*v);
         }
     }
@@ -158,17 +179,19 @@ pub fn shadow(s: &Scenario, req: ShadowRequest) -> Result<ShadowGrid, SkyError> 
     let mut best_t_bin_s = vec![f32::INFINITY; ncells];
     let mut group = vec![None; ncells];
     let mut covering = vec![0u16; ncells];
+    let mut group_range_m = vec![f32::INFINITY; ncells];
     for g in 0..ngroups {
         for cell in 0..ncells {
             let v = per_group[g * ncells + cell];
-            if v < best_t_bin_s[cell] {
-                best_t_bin_s[cell] = v;
-                if v < thr {
-                    group[cell] = Some(g as u32);
-                }
-            }
+            best_t_bin_s[cell] = best_t_bin_s[cell].min(v);
             if v < thr {
                 covering[cell] += 1;
+                // Of the covering groups, the one that passes nearest (see `ShadowGrid::group`).
+                let r = nearest_m[g * ncells + cell];
+                if r < group_range_m[cell] {
+                    group_range_m[cell] = r;
+                    group[cell] = Some(g as u32);
+                }
             }
         }
     }
@@ -321,6 +344,81 @@ mod tests {
         assert_eq!(master.group_names, vec!["all".to_string()]);
         assert_eq!(master.covered_cells(), long.covered_cells());
         assert_eq!(long.group_names.len(), 5);
+    }
+
+    /// Where several orbits' shadows overlap (5 orbits, tau = 10 min), a cell's group is the
+    /// covering orbit whose satellites pass nearest during the window, by direct evaluation of
+    /// every satellite at every second of the window.
+    #[test]
+    fn overlapping_shadows_go_to_the_nearest_pass() {
+        let s = Scenario::builtin("master-clock").unwrap();
+        let req = request(Mode::IntraOrbit, 600.0);
+        let g = shadow(&s, req).unwrap();
+        let c = Constellation::new(&s);
+        let (back, fwd) = req.holdover.offsets(s.time.step_s).unwrap();
+        let nlon = g.lon_deg.len();
+        let mut overlaps = 0;
+        for cell in (0..g.group.len()).step_by(29) {
+            let st = Station::new("x", g.lat_deg[cell / nlon], g.lon_deg[cell % nlon], &s);
+            // Per orbit: best t_bin and nearest visible range over the window.
+            let mut best = vec![(f64::INFINITY, f64::INFINITY); c.orbits];
+            for flat in 0..c.len() {
+                let id = c.id(flat);
+                let model = LinkModel::ground(&s, c.telescope_m(id));
+                for k in -(back as i64)..=fwd as i64 {
+                    let t = req.t_s + k as f64;
+                    let (a, b) = (st.state(t), c.state(id, t));
+                    let v = model.t_bin_s(&a, &b);
+                    if v.is_finite() {
+                        let o = &mut best[id.orbit];
+                        o.0 = o.0.min(v);
+                        o.1 = o.1.min((a.pos_eci_m - b.pos_eci_m).norm());
+                    }
+                }
+            }
+            let covering: Vec<usize> = (0..c.orbits)
+                .filter(|&m| (best[m].0 as f32) < req.threshold_s as f32)
+                .collect();
+            let nearest = covering
+                .iter()
+                .copied()
+                .min_by(|&x, &y| best[x].1.total_cmp(&best[y].1));
+            assert_eq!(g.group[cell], nearest.map(|m| m as u32), "cell {cell}");
+            assert_eq!(usize::from(g.covering[cell]), covering.len(), "cell {cell}");
+            overlaps += usize::from(covering.len() > 1);
+        }
+        assert!(overlaps > 50, "{overlaps}");
+    }
+
+    /// Overlapping shadows are split into regions, not salt and pepper: hardly any covered cell
+    /// differs in group from both its east and west neighbours. (With the group that gives the
+    /// best t_bin, a quarter to two thirds of the overlap cells did: which pass's 1 s sample falls
+    /// nearest its zero of v_rad decided.)
+    #[test]
+    fn overlapping_shadows_do_not_speckle() {
+        let s = Scenario::builtin("master-clock").unwrap();
+        let mut req = request(Mode::IntraOrbit, 600.0);
+        req.t_s = 16_000.0;
+        req.resolution_deg = 1.0;
+        let g = shadow(&s, req).unwrap();
+        let nlon = g.lon_deg.len();
+        let (mut overlap, mut isolated) = (0, 0);
+        for cell in 0..g.group.len() {
+            if g.covering[cell] < 2 {
+                continue;
+            }
+            let row = cell - cell % nlon;
+            let east = row + (cell % nlon + 1) % nlon;
+            let west = row + (cell % nlon + nlon - 1) % nlon;
+            overlap += 1;
+            isolated +=
+                usize::from(g.group[cell] != g.group[east] && g.group[cell] != g.group[west]);
+        }
+        assert!(overlap > 10_000, "{overlap}");
+        assert!(
+            isolated * 100 < overlap,
+            "{isolated} of {overlap} overlap cells isolated"
+        );
     }
 
     #[test]

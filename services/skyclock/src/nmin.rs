@@ -13,7 +13,7 @@ use skyclock_experiments::nmin::{
 };
 
 use crate::common::{self, Bar, Format};
-use crate::plot::{ensure_fonts, FONT};
+use crate::plot::{ensure_fonts, TickFormat, AXIS_LABELS, FONT};
 
 /// Flags of `skyclock nmin`.
 #[derive(Debug, clap::Args)]
@@ -417,6 +417,7 @@ fn loglog_png(
     root.fill(&WHITE)?;
     let xs = log_extent(curves.iter().flat_map(|c| c.points.iter().map(|p| p.0)));
     let ys = log_extent(curves.iter().flat_map(|c| c.points.iter().map(|p| p.1)));
+    let y_fmt = TickFormat::log(ys.0, ys.1, AXIS_LABELS);
     let mut builder = ChartBuilder::on(&root);
     builder
         .caption(title, (FONT, 24))
@@ -426,14 +427,16 @@ fn loglog_png(
     if log_x {
         let mut chart =
             builder.build_cartesian_2d((xs.0..xs.1).log_scale(), (ys.0..ys.1).log_scale())?;
+        let x_fmt = TickFormat::log(xs.0, xs.1, AXIS_LABELS);
         chart
             .configure_mesh()
             .x_desc(labels.0)
             .y_desc(labels.1)
             .label_style((FONT, 16))
-            .x_labels(6)
-            .x_label_formatter(&|v| format!("{v:.0e}"))
-            .y_label_formatter(&|v| format!("{v:.0e}"))
+            .x_labels(AXIS_LABELS)
+            .y_labels(AXIS_LABELS)
+            .x_label_formatter(&|v| x_fmt.log_label(*v))
+            .y_label_formatter(&|v| y_fmt.log_label(*v))
             .draw()?;
         draw_curves(&mut chart, curves)?;
     } else {
@@ -441,14 +444,18 @@ fn loglog_png(
             .iter()
             .flat_map(|c| c.points.iter().map(|p| p.0))
             .fold(1.0f64, f64::max);
-        let mut chart =
-            builder.build_cartesian_2d(-0.05 * x_hi..1.05 * x_hi, (ys.0..ys.1).log_scale())?;
+        let x_range = -0.05 * x_hi..1.05 * x_hi;
+        let x_fmt = TickFormat::linear(x_range.start, x_range.end, AXIS_LABELS);
+        let mut chart = builder.build_cartesian_2d(x_range, (ys.0..ys.1).log_scale())?;
         chart
             .configure_mesh()
             .x_desc(labels.0)
             .y_desc(labels.1)
             .label_style((FONT, 16))
-            .y_label_formatter(&|v| format!("{v:.0e}"))
+            .x_labels(AXIS_LABELS)
+            .y_labels(AXIS_LABELS)
+            .x_label_formatter(&|v| x_fmt.label(*v))
+            .y_label_formatter(&|v| y_fmt.log_label(*v))
             .draw()?;
         draw_curves(&mut chart, curves)?;
     }

@@ -8,6 +8,7 @@
 use std::path::Path;
 
 use anyhow::{ensure, Context, Result};
+use plotters::coord::combinators::LogCoord;
 use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -30,8 +31,9 @@ pub struct ShadowCell {
     pub lat_deg: f64,
     /// Longitude of the cell centre, degrees in -180..180.
     pub lon_deg: f64,
-    /// Index of the group (satellite, orbit or component) that gives the best precision here;
-    /// `None` if the cell cannot sync at the threshold.
+    /// Index of the group (satellite, orbit or component) whose shadow holds the cell (where
+    /// shadows overlap, the one that passes nearest); `None` if the cell cannot sync at the
+    /// threshold.
     pub group: Option<usize>,
     /// Best precision P in this cell; non-finite if there is none.
     pub precision: f64,
@@ -77,6 +79,8 @@ const TRACE_Y_FLOOR: f64 = 8.0;
 const TRACE_Y_HEADROOM: f64 = 0.5;
 /// Y range when no series has a finite precision.
 const TRACE_Y_EMPTY: (f64, f64) = (8.0, 10.0);
+/// Height of the caption strip under the trace plot when it names coinciding series, pixels.
+const TRACE_CAPTION_H: u32 = 34;
 /// Colour of the 1 ns reference line and its label.
 const REF_LINE: RGBColor = RGBColor(70, 70, 70);
 
@@ -94,6 +98,8 @@ const NO_SYNC_GREY: RGBColor = RGBColor(222, 222, 222);
 /// Weight of the group colour (against white) in the cell with the worst precision on the map;
 /// the best cell gets the full colour.
 const SHADE_MIN: f64 = 0.3;
+/// Height of the precision scale bar of a map, pixels, shared by its groups' strips.
+const SCALE_BAR_H: i32 = 40;
 /// Most groups listed in the map legend before "… and N more".
 const MAP_LEGEND_MAX: usize = 12;
 /// Station cross colour.
@@ -121,12 +127,112 @@ const PALETTE: [RGBColor; 12] = [
     RGBColor(132, 60, 57),
 ];
 
+/// Plain decimals are used on an axis whose every nonzero tick has a magnitude in
+/// `PLAIN_MIN..PLAIN_MAX`; otherwise every label of the axis is scientific.
+const PLAIN_MIN: f64 = 1e-2;
+/// See [`PLAIN_MIN`].
+const PLAIN_MAX: f64 = 1e5;
+/// Labels per axis, plotters' default, which every figure of the CLI keeps.
+pub(crate) const AXIS_LABELS: usize = 11;
+
+/// The one number format of all the tick labels of an axis, shared by every figure of the CLI:
+/// plain decimals, all with as many digits after the point as the finest tick needs (`0.0`,
+/// `0.5`, `1.0`), or, on an axis that reaches 1e5 or below 1e-2, scientific notation for
+/// every label (`9.0e5`, `1.0e6`), never a mix of the two.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum TickFormat {
+    /// Plain decimals with this many digits after the point.
+    Fixed(usize),
+    /// Scientific notation with this many mantissa digits after the point.
+    Scientific(usize),
+}
+
+/// The fewest decimals (at most 9) that write `x` to within `tol`.
+fn decimals_for(x: f64, tol: f64) -> usize {
+    (0..9)
+        .find(|&d| {
+            format!("{x:.d$}")
+                .parse::<f64>()
+                .is_ok_and(|y| (y - x).abs() <= tol)
+        })
+        .unwrap_or(9)
+}
+
+impl TickFormat {
+    /// The format of an axis whose labels stand at `ticks`.
+    pub(crate) fn for_ticks(ticks: &[f64]) -> TickFormat {
+        let finite = || ticks.iter().copied().filter(|v| v.is_finite());
+        let plain = finite()
+            .filter(|v| *v != 0.0)
+            .all(|v| (PLAIN_MIN..PLAIN_MAX).contains(&v.abs()));
+        if plain {
+            let scale = finite().fold(0.0f64, |m, v| m.max(v.abs()));
+            let tol = 1e-6 * scale.max(PLAIN_MIN);
+            TickFormat::Fixed(finite().map(|v| decimals_for(v, tol)).max().unwrap_or(0))
+        } else {
+            let mantissa = |v: f64| {
+                let e = v.abs().log10().floor();
+                v / 10f64.powf(e)
+            };
+            let d = finite()
+                .filter(|v| *v != 0.0)
+                .map(|v| decimals_for(mantissa(v), 1e-6))
+                .max()
+                .unwrap_or(0);
+            TickFormat::Scientific(d)
+        }
+    }
+
+    /// The format of a linear axis `lo..hi` with `labels` labels, from the ticks plotters puts
+    /// there.
+    pub(crate) fn linear(lo: f64, hi: f64, labels: usize) -> TickFormat {
+        use plotters::coord::ranged1d::Ranged;
+        TickFormat::for_ticks(&RangedCoordf64::from(lo..hi).key_points(labels))
+    }
+
+    /// The format of a log axis `lo..hi` (both positive) with `labels` labels, from the ticks
+    /// plotters puts there that [`TickFormat::log_label`] writes.
+    pub(crate) fn log(lo: f64, hi: f64, labels: usize) -> TickFormat {
+        use plotters::coord::ranged1d::Ranged;
+        let coord: LogCoord<f64> = (lo..hi).log_scale().into();
+        let written: Vec<f64> = coord
+            .key_points(labels)
+            .into_iter()
+            .filter(|v| !TickFormat::Fixed(0).log_label(*v).is_empty())
+            .collect();
+        TickFormat::for_ticks(&written)
+    }
+
+    /// A tick label.
+    pub(crate) fn label(self, v: f64) -> String {
+        match self {
+            TickFormat::Fixed(d) => format!("{v:.d$}"),
+            TickFormat::Scientific(_) if v == 0.0 => "0".to_owned(),
+            TickFormat::Scientific(d) => format!("{v:.d$e}"),
+        }
+    }
+
+    /// A tick label of a log axis: only 1, 2 and 5 times a power of ten are written, so that the
+    /// nine ticks of a decade do not run into each other; the others stay unlabelled ticks.
+    pub(crate) fn log_label(self, v: f64) -> String {
+        let m = v.abs() / 10f64.powf(v.abs().log10().floor());
+        if [1.0, 2.0, 5.0, 10.0].iter().any(|k| (m - k).abs() < 1e-6) {
+            self.label(v)
+        } else {
+            String::new()
+        }
+    }
+}
+
 /// Writes a sync-trace plot like the figures of arXiv:2311.11155 to `path` (PNG, 1400 x 600).
 ///
 /// x is the time in hours (`time_h`), y the precision P = -log10(t_bin / 1 s), with one coloured
 /// line per series, a legend, and a dashed line at P = 9 labelled "1 ns". Non-finite precisions
 /// (and times) leave gaps. The y axis runs from min(8, lowest finite P) to highest finite P + 0.5.
-/// Every series must have one precision per time. The parent directory must exist.
+/// Lines are nested: the first series is the widest and each later one narrower, so that series
+/// that coincide (as intra-orbit, master clock and computed do with one orbit) all stay visible,
+/// as stripes of one line; a caption under the plot names the series that coincide at every
+/// step. Every series must have one precision per time. The parent directory must exist.
 pub fn trace_png(path: &Path, title: &str, time_h: &[f64], series: &[Series]) -> Result<()> {
     ensure_fonts()?;
     let root = BitMapBackend::new(path, TRACE_SIZE).into_drawing_area();
@@ -330,13 +436,22 @@ where
     let (plot_area, legend_area) = root.split_horizontally(width.saturating_sub(TRACE_LEGEND_W));
     let (x0, x1) = trace_x_range(time_h);
     let (y0, y1) = trace_y_range(series);
+    let (x_fmt, y_fmt) = (
+        TickFormat::linear(x0, x1, AXIS_LABELS),
+        TickFormat::linear(y0, y1, AXIS_LABELS),
+    );
+    let caption = coincidence_caption(series);
 
     let mut chart = ChartBuilder::on(&plot_area)
         .caption(title, bold(24))
         .margin_top(10)
         .margin_left(15)
         .margin_right(50)
-        .margin_bottom(10)
+        .margin_bottom(if caption.is_some() {
+            TRACE_CAPTION_H
+        } else {
+            10
+        })
         .x_label_area_size(55)
         .y_label_area_size(75)
         .build_cartesian_2d(x0..x1, y0..y1)?;
@@ -346,6 +461,10 @@ where
         .y_desc("precision P = -log10(t_bin / 1 s)")
         .axis_desc_style(font(19))
         .label_style(font(16))
+        .x_labels(AXIS_LABELS)
+        .y_labels(AXIS_LABELS)
+        .x_label_formatter(&|v| x_fmt.label(*v))
+        .y_label_formatter(&|v| y_fmt.label(*v))
         .bold_line_style(RGBColor(215, 215, 215))
         .light_line_style(RGBColor(242, 242, 242))
         .draw()?;
@@ -368,19 +487,78 @@ where
     }
 
     for (i, s) in series.iter().enumerate() {
-        let style = palette(i).stroke_width(2);
+        let width = trace_line_width(i, series.len());
+        let style = palette(i).stroke_width(width);
         for run in finite_runs(time_h, &s.precision) {
             if let [only] = run[..] {
                 // A lone synced step has no neighbour to join; show it as a dot.
-                chart.draw_series(std::iter::once(Circle::new(only, 2, palette(i).filled())))?;
+                let dot = Circle::new(only, width / 2 + 1, palette(i).filled());
+                chart.draw_series(std::iter::once(dot))?;
             } else {
                 chart.draw_series(LineSeries::new(run, style))?;
             }
         }
     }
 
+    if let Some(text) = caption {
+        let (w, h) = plot_area.dim_in_pixel();
+        plot_area.draw(&Text::new(
+            text,
+            (w as i32 / 2, h as i32 - TRACE_CAPTION_H as i32 / 2),
+            font(15)
+                .color(&RGBColor(90, 90, 90))
+                .pos(Pos::new(HPos::Center, VPos::Center)),
+        ))?;
+    }
     draw_trace_legend(&legend_area, series, frame.edges().1)?;
     Ok(frame)
+}
+
+/// Stroke width of series `i` of `n`: 2 px for the last, 2 px more for each earlier one (at
+/// most 12), so that coinciding lines show as nested stripes.
+fn trace_line_width(i: usize, n: usize) -> u32 {
+    (2 + 2 * n.saturating_sub(i + 1)).min(12) as u32
+}
+
+/// Whether two series have the same precision at every step (no sync counts as equal).
+fn same_series(a: &Series, b: &Series) -> bool {
+    a.precision
+        .iter()
+        .zip(&b.precision)
+        .all(|(x, y)| x == y || !(x.is_finite() || y.is_finite()))
+}
+
+/// "a, b and c coincide at every step …" for each set of series with some sync that are equal
+/// at every step, or `None` when no two coincide.
+fn coincidence_caption(series: &[Series]) -> Option<String> {
+    // Series without any sync are not drawn, so they do not hide each other.
+    let mut taken: Vec<bool> = series
+        .iter()
+        .map(|s| !s.precision.iter().any(|p| p.is_finite()))
+        .collect();
+    let mut sets = Vec::new();
+    for i in 0..series.len() {
+        if taken[i] {
+            continue;
+        }
+        let same: Vec<usize> = (i..series.len())
+            .filter(|&j| !taken[j] && same_series(&series[i], &series[j]))
+            .collect();
+        if same.len() > 1 {
+            for &j in &same {
+                taken[j] = true;
+            }
+            let names: Vec<&str> = same.iter().map(|&j| series[j].label.as_str()).collect();
+            let (last, rest) = names.split_last()?;
+            sets.push(format!("{} and {last}", rest.join(", ")));
+        }
+    }
+    (!sets.is_empty()).then(|| {
+        format!(
+            "{} coincide at every step: drawn as nested lines, widest first.",
+            sets.join("; ")
+        )
+    })
 }
 
 /// Draws the series legend as a framed box at the top of `area`, starting at height `top`.
@@ -424,7 +602,7 @@ where
         let y = top + PAD + ROW_H * i as i32 + ROW_H / 2;
         area.draw(&PathElement::new(
             vec![(left + PAD, y), (left + PAD + SWATCH_W, y)],
-            palette(i).stroke_width(3),
+            palette(i).stroke_width(trace_line_width(i, series.len()).max(3)),
         ))?;
         let label = fit_text(area, &s.label, &style, text_w)?;
         area.draw(&Text::new(label, (text_x, y), style.pos(LEFT_CENTRE)))?;
@@ -473,9 +651,10 @@ fn ticks(max: f64, step: f64) -> Vec<f64> {
     (-n..=n).map(|k| f64::from(k) * step).collect()
 }
 
-/// Groups to list in the legend: every group that fills a cell or owns a sub-point, by number of
-/// cells (most first), then by index.
-fn legend_groups(map: &ShadowMap) -> Vec<usize> {
+/// Groups to list in the legend, in index order (orbit 0, 1, 2, …): every group that fills a
+/// cell or owns a sub-point, or, when there are more than `MAP_LEGEND_MAX`, the ones that fill
+/// the most cells. The second value is how many were left out.
+fn legend_groups(map: &ShadowMap) -> (Vec<usize>, usize) {
     let mut counts = std::collections::BTreeMap::<usize, usize>::new();
     for g in map.cells.iter().filter_map(|c| c.group) {
         *counts.entry(g).or_default() += 1;
@@ -485,7 +664,14 @@ fn legend_groups(map: &ShadowMap) -> Vec<usize> {
     }
     let mut groups: Vec<(usize, usize)> = counts.into_iter().collect();
     groups.sort_by_key(|&(g, n)| (std::cmp::Reverse(n), g));
-    groups.into_iter().map(|(g, _)| g).collect()
+    let left_out = groups.len().saturating_sub(MAP_LEGEND_MAX);
+    let mut shown: Vec<usize> = groups
+        .into_iter()
+        .take(MAP_LEGEND_MAX)
+        .map(|(g, _)| g)
+        .collect();
+    shown.sort_unstable();
+    (shown, left_out)
 }
 
 /// Display name of group `g`.
@@ -776,16 +962,22 @@ where
         Ok(())
     };
 
-    heading(y, "Best precision from")?;
-    y += ROW_H + 4;
-    let groups = legend_groups(map);
-    for &g in groups.iter().take(MAP_LEGEND_MAX) {
+    heading(y, "Shadow of")?;
+    y += ROW_H - 6;
+    panel.draw(&Text::new(
+        "(overlaps: the nearest pass)",
+        (X, y),
+        font(14).pos(LEFT_CENTRE),
+    ))?;
+    y += ROW_H;
+    let (groups, left_out) = legend_groups(map);
+    for &g in &groups {
         swatch(y, palette(g))?;
         row_text(y, &group_name(map, g))?;
         y += ROW_H;
     }
-    if groups.len() > MAP_LEGEND_MAX {
-        row_text(y, &format!("… and {} more", groups.len() - MAP_LEGEND_MAX))?;
+    if left_out > 0 {
+        row_text(y, &format!("… and {left_out} more"))?;
         y += ROW_H;
     }
     swatch(y, NO_SYNC_GREY)?;
@@ -812,20 +1004,27 @@ where
         row_text(y, "no cell can sync")?;
         return Ok(());
     };
-    let base = groups.first().map_or(PALETTE[0], |&g| palette(g));
+    // One strip per listed group, each its own colour from pale to full: the scale is the
+    // same for every group, and no group's colour stands for all.
     let bar_w = w as i32 - 2 * X - 10;
-    for i in 0..bar_w {
-        let t = f64::from(i) / f64::from((bar_w - 1).max(1));
-        panel.draw(&Rectangle::new(
-            [(X + i, y - 9), (X + i + 1, y + 9)],
-            shade(base, t).filled(),
-        ))?;
+    let strip_h = (SCALE_BAR_H / groups.len().max(1) as i32).max(2);
+    let bar_top = y - 9;
+    for (k, &g) in groups.iter().enumerate() {
+        let top = bar_top + strip_h * k as i32;
+        for i in 0..bar_w {
+            let t = f64::from(i) / f64::from((bar_w - 1).max(1));
+            panel.draw(&Rectangle::new(
+                [(X + i, top), (X + i + 1, top + strip_h)],
+                shade(palette(g), t).filled(),
+            ))?;
+        }
     }
+    let bar_bottom = bar_top + strip_h * groups.len().max(1) as i32;
     panel.draw(&Rectangle::new(
-        [(X, y - 9), (X + bar_w, y + 9)],
+        [(X, bar_top), (X + bar_w, bar_bottom)],
         BLACK.mix(0.5).stroke_width(1),
     ))?;
-    y += 22;
+    y = bar_bottom + 4;
     let small = font(14);
     panel.draw(&Text::new(
         format!("{lo:.2}"),
@@ -839,9 +1038,10 @@ where
     ))?;
     y += 28;
     for line in [
+        "The cell's best P through any group.",
         "Paler = worse precision,",
         "full colour = best on this map;",
-        "same scale for every group.",
+        "one scale, a strip per group.",
     ] {
         panel.draw(&Text::new(line, (X, y), small.pos(LEFT_CENTRE)))?;
         y += 20;
@@ -883,6 +1083,20 @@ mod tests {
     fn near(a: (u8, u8, u8), b: RGBColor, tol: i32) -> bool {
         let d = |x: u8, y: u8| (i32::from(x) - i32::from(y)).abs();
         d(a.0, b.0) <= tol && d(a.1, b.1) <= tol && d(a.2, b.2) <= tol
+    }
+
+    /// A sync trace drawn in memory: its RGB pixels and where its plot landed.
+    fn render_trace(time_h: &[f64], series: &[Series]) -> (Vec<u8>, Frame) {
+        let (w, h) = TRACE_SIZE;
+        let mut buf = vec![0u8; (3 * w * h) as usize];
+        let frame = {
+            let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+            ensure_fonts().unwrap();
+            let frame = draw_trace(&root, "probe", time_h, series).unwrap();
+            root.present().unwrap();
+            frame
+        };
+        (buf, frame)
     }
 
     /// A day in 3-minute steps with two satellites that drop out, as in the paper's traces.
@@ -973,7 +1187,7 @@ mod tests {
         assert_png(&path);
 
         // Probe a render in memory: one series at P = 9.5 with no sync from 10 h to 14 h.
-        let (w, h) = TRACE_SIZE;
+        let (w, _) = TRACE_SIZE;
         let probe = [Series {
             label: "probe".to_owned(),
             precision: time_h
@@ -987,14 +1201,7 @@ mod tests {
                 })
                 .collect(),
         }];
-        let mut buf = vec![0u8; (3 * w * h) as usize];
-        let frame = {
-            let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-            ensure_fonts().unwrap();
-            let frame = draw_trace(&root, "probe", &time_h, &probe).unwrap();
-            root.present().unwrap();
-            frame
-        };
+        let (buf, frame) = render_trace(&time_h, &probe);
         let to_px = |x, y| frame.px(x, y);
         let (x_start, y_1ns) = to_px(1.0, P_1NS);
         let (x_end, _) = to_px(23.0, P_1NS);
@@ -1026,6 +1233,109 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn every_label_of_an_axis_has_one_format() {
+        let labels =
+            |f: TickFormat, v: &[f64]| -> Vec<String> { v.iter().map(|x| f.label(*x)).collect() };
+        // The review's axis: 900000 next to 1.0e6. Now all scientific, one mantissa digit.
+        let big = [8e5, 9e5, 1e6, 1.1e6];
+        let f = TickFormat::for_ticks(&big);
+        assert_eq!(f, TickFormat::Scientific(1));
+        assert_eq!(labels(f, &big), ["8.0e5", "9.0e5", "1.0e6", "1.1e6"]);
+        let from_zero = [0.0, 2e5, 4e5, 6e5];
+        assert_eq!(
+            labels(TickFormat::for_ticks(&from_zero), &from_zero),
+            ["0", "2e5", "4e5", "6e5"]
+        );
+        // A precision axis: every label with the one decimal that 8.5 needs.
+        let p = [8.0, 8.5, 9.0, 12.5];
+        assert_eq!(
+            labels(TickFormat::for_ticks(&p), &p),
+            ["8.0", "8.5", "9.0", "12.5"]
+        );
+        let h = [0.0, 5.0, 10.0, 20.0];
+        assert_eq!(
+            labels(TickFormat::for_ticks(&h), &h),
+            ["0", "5", "10", "20"]
+        );
+        let small = [1e-3, 1e-2, 1e-1];
+        assert_eq!(
+            labels(TickFormat::for_ticks(&small), &small),
+            ["1e-3", "1e-2", "1e-1"]
+        );
+        // Log axes write 1, 2 and 5 of each decade.
+        let f = TickFormat::Fixed(0);
+        assert_eq!(f.log_label(20.0), "20");
+        assert_eq!(f.log_label(30.0), "");
+        assert_eq!(f.log_label(1000.0), "1000");
+        // Whatever ticks plotters puts on a linear axis, they share one format.
+        for (lo, hi) in [
+            (0.0, 1.05e6),
+            (-0.05e6, 1.2e6),
+            (7.3, 12.9),
+            (0.0, 24.0),
+            (0.0, 3150.0),
+        ] {
+            use plotters::coord::ranged1d::Ranged;
+            let ticks = RangedCoordf64::from(lo..hi).key_points(AXIS_LABELS);
+            let texts = labels(TickFormat::linear(lo, hi, AXIS_LABELS), &ticks);
+            let sci = texts.iter().filter(|t| t.contains('e')).count();
+            assert!(
+                sci == 0 || sci + usize::from(ticks.contains(&0.0)) == texts.len(),
+                "{texts:?}"
+            );
+            let decimals = |t: &String| t.split_once('.').map_or(0, |(_, d)| d.len());
+            if sci == 0 {
+                assert!(
+                    texts.iter().all(|t| decimals(t) == decimals(&texts[0])),
+                    "{texts:?}"
+                );
+            }
+            for (t, v) in texts.iter().zip(&ticks) {
+                let back: f64 = t.parse().unwrap();
+                assert!((back - v).abs() <= 1e-6 * (hi - lo), "{t} for {v}");
+            }
+        }
+    }
+
+    /// Three equal series (as intra-orbit, master clock and computed are with one orbit): each
+    /// colour shows on the line, as nested stripes, and the caption says they coincide.
+    #[test]
+    fn coinciding_series_all_stay_visible() {
+        let (time_h, _) = sample_trace();
+        let flat = |label: &str| Series {
+            label: label.to_owned(),
+            precision: time_h.iter().map(|_| 10.0).collect(),
+        };
+        let series = [flat("intra-orbit"), flat("master-clock"), flat("computed")];
+        assert_eq!(
+            coincidence_caption(&series).as_deref(),
+            Some(
+                "intra-orbit, master-clock and computed coincide at every step: drawn as \
+                 nested lines, widest first."
+            )
+        );
+        let mut other = flat("other");
+        other.precision[7] = 9.0;
+        assert_eq!(coincidence_caption(&[flat("a"), other]), None);
+        let never = |label: &str| Series {
+            label: label.to_owned(),
+            precision: vec![f64::NAN; time_h.len()],
+        };
+        assert_eq!(coincidence_caption(&[never("a"), never("b")]), None);
+
+        let (w, _) = TRACE_SIZE;
+        let (buf, frame) = render_trace(&time_h, &series);
+        let (x, y) = frame.px(12.0, 10.0);
+        for i in 0..series.len() {
+            let seen = (-8..=8).any(|dy| near(pixel(&buf, w, (x, y + dy)), palette(i), 30));
+            assert!(seen, "series {i} is hidden");
+        }
+        let path = out_dir().join("trace-coinciding.png");
+        trace_png(&path, "coinciding series", &time_h, &series).unwrap();
+        assert_png(&path);
     }
 
     /// A 2° grid seen by six satellites on two orbits; P falls with angular distance from the
@@ -1123,5 +1433,16 @@ mod tests {
             palette(0)
         );
         assert_eq!(pixel(&buf, w, to_px(-160.0, 5.0)), (222, 222, 222));
+
+        // The legend lists the groups in index order, and the precision scale has a strip of
+        // each group's colour: its pale end is in the panel for every group, not just one.
+        assert_eq!(legend_groups(&map), ((0..6).collect::<Vec<_>>(), 0));
+        for g in 0..6 {
+            let pale = shade(palette(g), 0.0);
+            let found = (0..h as i32).any(|y| {
+                (MAP_COLUMN_W as i32..w as i32).any(|x| near(pixel(&buf, w, (x, y)), pale, 2))
+            });
+            assert!(found, "no strip of group {g} in the precision scale");
+        }
     }
 }

@@ -7,14 +7,19 @@ use common::skyclock;
 
 use std::path::PathBuf;
 
-fn json(args: &[&str]) -> serde_json::Value {
+/// Runs `skyclock ARGS` and asserts that it succeeds, showing its stderr if not.
+fn ok(args: &[&str]) -> std::process::Output {
     let out = skyclock(args);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&out.stdout).expect("JSON on stdout")
+    out
+}
+
+fn json(args: &[&str]) -> serde_json::Value {
+    serde_json::from_slice(&ok(args).stdout).expect("JSON on stdout")
 }
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -119,6 +124,137 @@ fn fom_accepts_coordinates_and_lists_all_pairs() {
     assert_eq!(arr.as_array().unwrap().len(), 78);
 }
 
+/// Computed mode searches the constellation's graph per pair, so a pair's figures are the same
+/// asked alone and within --all-pairs (the other stations are never relays).
+#[test]
+fn computed_pair_alone_matches_its_all_pairs_row() {
+    let base = [
+        "fom",
+        "--scenario",
+        "master-clock",
+        "--mode",
+        "computed",
+        "--format",
+        "json",
+    ];
+    let alone = json(&[&base[..], &["--pair", "New York", "--pair", "Madrid"]].concat());
+    let all = json(&[&base[..], &["--all-pairs"]].concat());
+    let row = all
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["pair"] == serde_json::json!(["New York", "Madrid"]))
+        .expect("a New York - Madrid row");
+    assert_eq!(row, &alone);
+    assert!(alone["events"].as_u64().unwrap() > 0, "{alone}");
+}
+
+/// Beijing - New Delhi with one satellite and tau = 30 s has a single sub-ns second in the day:
+/// no spacing between events, so the gap is null in JSON and n/a in the table, not 0 (which
+/// would read as a continuous link).
+#[test]
+fn fom_single_event_has_no_gap() {
+    let args = [
+        "fom",
+        "--scenario",
+        "single-orbit",
+        "--pair",
+        "Beijing",
+        "--pair",
+        "New Delhi",
+        "--holdover-min",
+        "0.5",
+        "--mode",
+        "disconnected",
+    ];
+    let v = json(&[&args[..], &["--format", "json"]].concat());
+    assert_eq!(v["events"], 1, "{v}");
+    assert!(v["largest_gap_min"].is_null(), "{v}");
+    assert!(v["connected_fraction_pct"].as_f64().unwrap() > 0.0, "{v}");
+    let out = skyclock(&args);
+    assert!(out.status.success());
+    let table = String::from_utf8_lossy(&out.stdout);
+    let row = table
+        .lines()
+        .find(|l| l.starts_with("Beijing - New Delhi"))
+        .expect("the pair's row");
+    let cells: Vec<&str> = row["Beijing - New Delhi".len()..]
+        .split_whitespace()
+        .collect();
+    assert_eq!(cells[1], "n/a", "{table}");
+    assert_eq!(cells[3], "1", "{table}");
+}
+
+/// A station as LAT,LON with a negative latitude is a coordinate, not a flag, wherever the CLI
+/// takes a station: Sydney as -33.8688,151.2093 gives the catalogue Sydney's figures.
+#[test]
+fn stations_take_negative_coordinates() {
+    let fom = |b: &str| {
+        json(&[
+            "fom",
+            "--scenario",
+            "master-clock",
+            "--pair",
+            b,
+            "--pair",
+            "Cape Town",
+            "--mode",
+            "master-clock",
+            "--format",
+            "json",
+        ])
+    };
+    let (by_coord, by_name) = (fom("-33.8688,151.2093"), fom("Sydney"));
+    assert_eq!(by_coord["pair"][0], "-33.8688,151.2093");
+    assert_eq!(by_coord["visible"], true);
+    for k in [
+        "avg_precision",
+        "largest_gap_min",
+        "connected_fraction_pct",
+        "events",
+    ] {
+        assert_eq!(by_coord[k], by_name[k], "{k}: {by_coord} vs {by_name}");
+    }
+    let d = temp_dir("negative-trace");
+    ok(&[
+        "trace",
+        "--pair",
+        "-33.8688,151.2093",
+        "--pair",
+        "-41.4689,-72.9411",
+        "--mode",
+        "master-clock",
+        "--out-dir",
+        d.to_str().unwrap(),
+    ]);
+    assert!(d
+        .join("trace-33-8688-151-2093-41-4689-72-9411.csv")
+        .exists());
+    let (by_coord, by_name) = (link_json("-33.8688,151.2093"), link_json("Sydney"));
+    for k in ["visible", "status", "predicted_tbin_ps"] {
+        assert_eq!(by_coord[k], by_name[k], "{k}: {by_coord} vs {by_name}");
+    }
+}
+
+/// A pair of one station with itself (any spelling, or its coordinates) is refused.
+#[test]
+fn a_pair_of_one_station_is_refused() {
+    for (a, b) in [
+        ("New York", "NEW-YORK"),
+        ("New York", "40.7128,-74.0060"),
+        ("10,0", "10,360"),
+    ] {
+        let d = temp_dir("one-station");
+        let trace_out = ["--out-dir", d.to_str().unwrap()];
+        for (cmd, extra) in [("fom", &[][..]), ("trace", &trace_out[..])] {
+            let out = skyclock(&[&[cmd, "--pair", a, "--pair", b][..], extra].concat());
+            assert!(!out.status.success(), "{cmd} {a} {b}");
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(err.contains("one station"), "{cmd} {a} {b}: {err}");
+        }
+    }
+}
+
 #[test]
 fn bad_scenario_file_names_field_value_and_range() {
     let d = temp_dir("bad-scenario");
@@ -158,7 +294,7 @@ fn bad_scenario_file_names_field_value_and_range() {
 #[test]
 fn trace_writes_csv_and_png() {
     let d = temp_dir("trace");
-    let out = skyclock(&[
+    ok(&[
         "trace",
         "--pair",
         "New York",
@@ -173,11 +309,6 @@ fn trace_writes_csv_and_png() {
         "--out-dir",
         d.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let csv = std::fs::read_to_string(d.join("trace-new-york-montreal.csv")).unwrap();
     let mut lines = csv.lines();
     assert_eq!(
@@ -205,7 +336,7 @@ fn trace_writes_csv_and_png() {
 #[test]
 fn shadow_writes_grid_and_map() {
     let d = temp_dir("shadow");
-    let out = skyclock(&[
+    ok(&[
         "shadow",
         "--scenario",
         "single-orbit",
@@ -220,11 +351,6 @@ fn shadow_writes_grid_and_map() {
         "--out-dir",
         d.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let csv = std::fs::read_to_string(d.join("shadow-single-orbit-0s.csv")).unwrap();
     let rows: Vec<&str> = csv.lines().skip(1).collect();
     assert_eq!(rows.len(), 36 * 72);
@@ -254,15 +380,14 @@ fn paper_reproduces_every_reference() {
     assert!(!text.contains("DIFFERS"), "{text}");
 }
 
-#[test]
-fn link_reports_failure_with_reason_and_nulls() {
-    // At t = 1 s satellite 0:3 is below New York's horizon.
-    let v = json(&[
+/// `skyclock link` of satellite 0:3 (single orbit) and `station` at t = 1 s, as JSON.
+fn link_json(station: &str) -> serde_json::Value {
+    json(&[
         "link",
         "--scenario",
         "single-orbit",
         "--station",
-        "New York",
+        station,
         "--sat",
         "0:3",
         "--at-s",
@@ -273,7 +398,13 @@ fn link_reports_failure_with_reason_and_nulls() {
         "10",
         "--format",
         "json",
-    ]);
+    ])
+}
+
+#[test]
+fn link_reports_failure_with_reason_and_nulls() {
+    // At t = 1 s satellite 0:3 is below New York's horizon.
+    let v = link_json("New York");
     assert_eq!(v["visible"], false);
     assert_eq!(v["status"], "failed");
     assert!(v["reason"].is_string(), "{v}");

@@ -27,6 +27,7 @@ use std::path::PathBuf;
 
 pub mod estimates;
 pub mod fonts;
+pub mod ticks;
 pub mod timeseries;
 pub mod truth_error;
 

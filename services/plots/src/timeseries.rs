@@ -18,6 +18,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 pub use plotters::style::RGBColor;
 
 use crate::fonts::{bold, ensure_fonts, font};
+use crate::ticks::{TickFormat, AXIS_LABELS};
 use crate::PlotError;
 
 /// Pixel size of a time-series figure.
@@ -365,14 +366,18 @@ fn draw_panel<DB: DrawingBackend>(
     let top = match y_axis(panel) {
         YAxis::Linear(lo, hi) => {
             let mut chart = builder.build_cartesian_2d(x.0..x.1, lo..hi)?;
-            let ticks = axis_ticks(lo, hi);
-            draw_content(&mut chart, panel, shades, x_desc, (lo, hi), &|v| ticks(*v))?;
+            let ticks = TickFormat::linear(lo, hi, AXIS_LABELS);
+            draw_content(&mut chart, panel, shades, x_desc, (lo, hi), &|v| {
+                ticks.label(*v)
+            })?;
             chart.plotting_area().get_base_pixel().1
         }
         YAxis::Log(lo, hi) => {
             let mut chart = builder.build_cartesian_2d(x.0..x.1, (lo..hi).log_scale())?;
-            let ticks = axis_ticks(lo, hi);
-            draw_content(&mut chart, panel, shades, x_desc, (lo, hi), &|v| ticks(*v))?;
+            let ticks = TickFormat::log(lo, hi, AXIS_LABELS);
+            draw_content(&mut chart, panel, shades, x_desc, (lo, hi), &|v| {
+                ticks.log_label(*v)
+            })?;
             chart.plotting_area().get_base_pixel().1
         }
     };
@@ -401,31 +406,6 @@ fn draw_panel<DB: DrawingBackend>(
         entries.push((s.label.clone(), Swatch::Shade(s.color)));
     }
     draw_legend(&legend, &entries, top - area.get_base_pixel().1)
-}
-
-/// The tick labels of an axis spanning `lo..hi`: one number format for every tick, chosen from
-/// the axis's largest magnitude, so that `900000` never stands beside `1.0e6`. Plain decimals
-/// for everyday magnitudes, scientific notation beyond.
-pub fn axis_ticks(lo: f64, hi: f64) -> impl Fn(f64) -> String {
-    let a = lo.abs().max(hi.abs());
-    let scientific = !(1e-3..1e6).contains(&a);
-    move |v| format_tick(v, scientific)
-}
-
-/// One tick label, in scientific notation or plain decimals.
-fn format_tick(v: f64, scientific: bool) -> String {
-    let a = v.abs();
-    if a == 0.0 {
-        "0".to_owned()
-    } else if scientific {
-        format!("{v:.1e}")
-    } else if a >= 100.0 {
-        format!("{v:.0}")
-    } else {
-        // Enough decimals to tell neighbouring ticks apart, trailing zeros dropped.
-        let s = format!("{v:.3}");
-        s.trim_end_matches('0').trim_end_matches('.').to_owned()
-    }
 }
 
 fn draw_content<DB, Y>(
@@ -704,26 +684,5 @@ mod tests {
         // pixels each.
         assert!(count(shade) > 50_000, "shade: {} px", count(shade));
         assert!(count(MARKER) > 100, "markers: {} px", count(MARKER));
-    }
-
-    #[test]
-    fn tick_labels_stay_short() {
-        let plain = axis_ticks(-50.0, 2000.0);
-        assert_eq!(plain(0.0), "0");
-        assert_eq!(plain(2.5), "2.5");
-        assert_eq!(plain(-40.0), "-40");
-        assert_eq!(plain(1200.0), "1200");
-        assert_eq!(axis_ticks(0.0, 3e7)(2e7), "2.0e7");
-    }
-
-    #[test]
-    fn one_axis_has_one_number_format() {
-        // Issue 17: an axis up to 1e6 labelled 900000 beside 1.0e6.
-        let t = axis_ticks(8e5, 1e6);
-        assert_eq!(t(9e5), "9.0e5");
-        assert_eq!(t(1e6), "1.0e6");
-        let small = axis_ticks(0.0, 5e-4);
-        assert_eq!(small(2e-4), "2.0e-4");
-        assert_eq!(small(0.0), "0");
     }
 }

@@ -389,7 +389,15 @@ struct Curve {
     line: bool,
     /// Filled markers (else hollow).
     filled: bool,
+    /// The x values of the series' points that have no value (no lock): drawn as crosses
+    /// along the top of the plot, so that they never vanish without a mark.
+    no_lock_x: Vec<f64>,
 }
+
+/// Width of the legend panel beside each figure's plot, px: the legend never covers a point.
+const LEGEND_W: u32 = 330;
+/// Side of a "no lock" cross, px.
+const CROSS_PX: i32 = 6;
 
 /// The positive extent of some values, widened by a factor 1.5 either side.
 fn log_extent(values: impl Iterator<Item = f64>) -> (f64, f64) {
@@ -413,10 +421,19 @@ fn loglog_png(
     log_x: bool,
 ) -> Result<()> {
     ensure_fonts()?;
-    let root = BitMapBackend::new(path, SIZE).into_drawing_area();
+    let root = BitMapBackend::new(path, (SIZE.0 + LEGEND_W, SIZE.1)).into_drawing_area();
     root.fill(&WHITE)?;
-    let xs = log_extent(curves.iter().flat_map(|c| c.points.iter().map(|p| p.0)));
+    let (root, legend) = root.split_horizontally(SIZE.0);
+    draw_legend(&legend, curves)?;
+    let xs = log_extent(curves.iter().flat_map(|c| {
+        c.points
+            .iter()
+            .map(|p| p.0)
+            .chain(c.no_lock_x.iter().copied())
+    }));
     let ys = log_extent(curves.iter().flat_map(|c| c.points.iter().map(|p| p.1)));
+    // Room at the top for the no-lock row.
+    let ys = (ys.0, ys.1 * 1.6);
     let y_fmt = TickFormat::log(ys.0, ys.1, AXIS_LABELS);
     let mut builder = ChartBuilder::on(&root);
     builder
@@ -438,11 +455,16 @@ fn loglog_png(
             .x_label_formatter(&|v| x_fmt.log_label(*v))
             .y_label_formatter(&|v| y_fmt.log_label(*v))
             .draw()?;
-        draw_curves(&mut chart, curves)?;
+        draw_curves(&mut chart, curves, ys.1 / 1.25)?;
     } else {
         let x_hi = curves
             .iter()
-            .flat_map(|c| c.points.iter().map(|p| p.0))
+            .flat_map(|c| {
+                c.points
+                    .iter()
+                    .map(|p| p.0)
+                    .chain(c.no_lock_x.iter().copied())
+            })
             .fold(1.0f64, f64::max);
         let x_range = -0.05 * x_hi..1.05 * x_hi;
         let x_fmt = TickFormat::linear(x_range.start, x_range.end, AXIS_LABELS);
@@ -457,16 +479,18 @@ fn loglog_png(
             .x_label_formatter(&|v| x_fmt.label(*v))
             .y_label_formatter(&|v| y_fmt.log_label(*v))
             .draw()?;
-        draw_curves(&mut chart, curves)?;
+        draw_curves(&mut chart, curves, ys.1 / 1.25)?;
     }
     root.present()
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 
+/// Draws the curves; each curve's no-lock points as crosses at `no_lock_y`.
 fn draw_curves<'a, DB, X, Y>(
     chart: &mut ChartContext<'a, DB, Cartesian2d<X, Y>>,
     curves: &[Curve],
+    no_lock_y: f64,
 ) -> Result<()>
 where
     DB: DrawingBackend + 'a,
@@ -485,35 +509,72 @@ where
         if c.line {
             chart
                 .draw_series(LineSeries::new(pts.clone(), colour.stroke_width(2)))
-                .map_err(|e| anyhow!("{e}"))?
-                .label(c.label.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
+                .map_err(|e| anyhow!("{e}"))?;
         }
-        if c.line && !c.filled {
-            continue;
+        if !c.line || c.filled {
+            let style = if c.filled {
+                colour.filled()
+            } else {
+                colour.stroke_width(2)
+            };
+            chart
+                .draw_series(pts.iter().map(|&p| Circle::new(p, 5, style)))
+                .map_err(|e| anyhow!("{e}"))?;
         }
-        let style = if c.filled {
-            colour.filled()
-        } else {
-            colour.stroke_width(2)
-        };
-        let series = chart
-            .draw_series(pts.iter().map(|&p| Circle::new(p, 5, style)))
+        chart
+            .draw_series(
+                c.no_lock_x
+                    .iter()
+                    .map(|&x| Cross::new((x, no_lock_y), CROSS_PX, colour.stroke_width(2))),
+            )
             .map_err(|e| anyhow!("{e}"))?;
-        if !c.line {
-            series
-                .label(c.label.clone())
-                .legend(move |(x, y)| Circle::new((x + 10, y), 5, style));
-        }
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font((FONT, 15))
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
+    Ok(())
+}
+
+/// The legend, in its own panel beside the plot: a swatch and the label of each curve, then
+/// the meaning of the crosses when a curve has any.
+fn draw_legend<DB>(area: &DrawingArea<DB, plotters::coord::Shift>, curves: &[Curve]) -> Result<()>
+where
+    DB: DrawingBackend,
+    DB::ErrorType: 'static,
+{
+    let style = TextStyle::from((FONT, 14).into_font()).color(&BLACK);
+    let (x0, mut y) = (10i32, 70i32);
+    let row = 22i32;
+    for c in curves {
+        let colour = c.colour;
+        if c.line {
+            area.draw(&PathElement::new(
+                vec![(x0, y), (x0 + 24, y)],
+                colour.stroke_width(2),
+            ))
+            .map_err(|e| anyhow!("{e}"))?;
+        }
+        if !c.line || c.filled {
+            let s = if c.filled {
+                colour.filled()
+            } else {
+                colour.stroke_width(2)
+            };
+            area.draw(&Circle::new((x0 + 12, y), 5, s))
+                .map_err(|e| anyhow!("{e}"))?;
+        }
+        area.draw(&Text::new(c.label.clone(), (x0 + 32, y - 8), style.clone()))
+            .map_err(|e| anyhow!("{e}"))?;
+        y += row;
+    }
+    if curves.iter().any(|c| !c.no_lock_x.is_empty()) {
+        y += row / 2;
+        area.draw(&Cross::new((x0 + 12, y), CROSS_PX, BLACK.stroke_width(2)))
+            .map_err(|e| anyhow!("{e}"))?;
+        area.draw(&Text::new(
+            "no lock at any T_acq tried (drawn at the top)",
+            (x0 + 32, y - 8),
+            style,
+        ))
         .map_err(|e| anyhow!("{e}"))?;
+    }
     Ok(())
 }
 
@@ -539,6 +600,11 @@ fn write_plots(r: &NminReport, dir: &Path) -> Result<()> {
                     .collect(),
                 line,
                 filled: line,
+                no_lock_x: set
+                    .iter()
+                    .filter(|p| p.v_rad_mps == v && p.t_acq_s.is_none())
+                    .map(|p| p.eta)
+                    .collect(),
             });
         }
     }
@@ -560,6 +626,12 @@ fn write_plots(r: &NminReport, dir: &Path) -> Result<()> {
             .filter_map(|p| f(p).map(|y| (p.tbin_per_n_ps, y)))
             .collect::<Vec<_>>()
     };
+    let no_lock = |set: &[&PointResult]| -> Vec<f64> {
+        set.iter()
+            .filter(|p| p.v_rad_mps > 0.0 && p.t_acq_s.is_none())
+            .map(|p| p.tbin_per_n_ps)
+            .collect()
+    };
     let all_x: Vec<f64> = r
         .points
         .iter()
@@ -574,6 +646,7 @@ fn write_plots(r: &NminReport, dir: &Path) -> Result<()> {
             points: xs(&off, &|p| p.smear_ps),
             line: false,
             filled: true,
+            no_lock_x: no_lock(&off),
         },
         Curve {
             label: "RMS error, uncompensated centroid".into(),
@@ -581,6 +654,7 @@ fn write_plots(r: &NminReport, dir: &Path) -> Result<()> {
             points: xs(&off, &|p| p.rms_centroid_error_ps),
             line: false,
             filled: true,
+            no_lock_x: Vec::new(),
         },
         Curve {
             label: "RMS error, range-rate prior (fitted)".into(),
@@ -588,6 +662,7 @@ fn write_plots(r: &NminReport, dir: &Path) -> Result<()> {
             points: xs(&on, &|p| p.rms_error_ps),
             line: false,
             filled: false,
+            no_lock_x: no_lock(&on),
         },
         Curve {
             label: format!("paper: t_bin, N_min = {PAPER_N_MIN}"),
@@ -595,6 +670,7 @@ fn write_plots(r: &NminReport, dir: &Path) -> Result<()> {
             points: vec![(x_lo, PAPER_N_MIN * x_lo), (x_hi, PAPER_N_MIN * x_hi)],
             line: true,
             filled: false,
+            no_lock_x: Vec::new(),
         },
     ];
     curves.push(Curve {
@@ -603,6 +679,7 @@ fn write_plots(r: &NminReport, dir: &Path) -> Result<()> {
         points: vec![(x_lo, r.coarse_bin_ps), (x_hi, r.coarse_bin_ps)],
         line: true,
         filled: false,
+        no_lock_x: Vec::new(),
     });
     if let Some(f) = r.summary.n_smear_fit {
         curves.push(Curve {
@@ -611,6 +688,7 @@ fn write_plots(r: &NminReport, dir: &Path) -> Result<()> {
             points: vec![(x_lo, f.slope * x_lo), (x_hi, f.slope * x_hi)],
             line: true,
             filled: false,
+            no_lock_x: Vec::new(),
         });
     }
     if let Some(f) = r.summary.n_precision_fit {
@@ -620,12 +698,16 @@ fn write_plots(r: &NminReport, dir: &Path) -> Result<()> {
             points: vec![(x_lo, f.slope * x_lo), (x_hi, f.slope * x_hi)],
             line: true,
             filled: false,
+            no_lock_x: Vec::new(),
         });
     }
     loglog_png(
         &common::out_path(dir, "nmin_precision.png")?,
         "Reached precision against t_bin per coincidence, v / (c R eta)",
-        ("v / (c R eta) / ps", "ps"),
+        (
+            "t_bin per coincidence, v / (c R eta) / ps",
+            "smear, RMS delta error and t_bin / ps",
+        ),
         &curves,
         true,
     )?;
@@ -638,12 +720,19 @@ fn write_plots(r: &NminReport, dir: &Path) -> Result<()> {
                 .filter_map(|p| p.precision_ps().map(|e| (p.v_rad_mps, e)))
                 .collect::<Vec<_>>()
         };
+        let unlocked = |set: &[&PointResult]| {
+            set.iter()
+                .filter(|p| p.eta == eta && p.precision_ps().is_none())
+                .map(|p| p.v_rad_mps)
+                .collect::<Vec<_>>()
+        };
         curves.push(Curve {
             label: format!("eta = {eta:.0e}, off (centroid)"),
             colour: colour(i),
             points: pick(&off),
             line: true,
             filled: true,
+            no_lock_x: unlocked(&off),
         });
         curves.push(Curve {
             label: format!("eta = {eta:.0e}, range-rate prior"),
@@ -651,6 +740,7 @@ fn write_plots(r: &NminReport, dir: &Path) -> Result<()> {
             points: pick(&on),
             line: false,
             filled: false,
+            no_lock_x: unlocked(&on),
         });
     }
     loglog_png(

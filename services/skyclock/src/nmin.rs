@@ -333,11 +333,11 @@ fn print_table(r: &NminReport, j: &Json, dir: &Path) {
     };
     show("N_min = R eta T_acq, compensation off", &j.n_min_count);
     show(
-        "N_min, LSQ of smear v T_acq / c vs v/(c R eta)",
+        "N_min, fit of smear v T_acq / c = N v/(c R eta)",
         &j.n_min_smear_fit,
     );
     show(
-        "N_eff, LSQ of centroid RMS error vs v/(c R eta)",
+        "N_eff, fit of centroid RMS error = N v/(c R eta)",
         &j.n_min_precision_fit,
     );
     show(

@@ -54,8 +54,9 @@ struct Args {
     /// Built-in scenario name (single-orbit, master-clock, realistic) or TOML file.
     #[arg(long, default_value = "realistic")]
     scenario: String,
-    /// Ground station of the link (party A): catalogue name or `LAT,LON` in degrees.
-    #[arg(long, default_value = "New York")]
+    /// Ground station of the link (party A): catalogue name or `LAT,LON` in degrees (negative
+    /// values too: `--station -33.87,151.21`).
+    #[arg(long, default_value = "New York", allow_hyphen_values = true)]
     station: String,
     /// Satellite of the link (party B), `M:K`: orbit M from 0, satellite K from 1.
     #[arg(long, default_value = "0:3")]

@@ -687,38 +687,47 @@ pub fn find_point(
     })
 }
 
-/// A least-squares slope through the origin, `y = k x`, with its standard error.
+/// A slope through the origin, `y = k x`, with its standard error, each point weighing the
+/// same in relative terms.
+///
+/// The points' errors are relative (a smear or an RMS error scales with its own size), so the
+/// weighted least-squares slope with weights `1 / (k x)^2` is the mean of `y / x`, and its
+/// standard error is their standard deviation over `sqrt(n)`. An unweighted fit would let the
+/// point of largest `x` decide the slope (issue 17: the fitted line of `nmin_precision.png`
+/// went through the fastest point and missed the rest).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OriginFit {
     /// The slope k.
     pub slope: f64,
-    /// Its standard error, from the residuals (0 with a single point).
+    /// Its standard error, from the scatter of `y / x` (0 with a single point).
     pub sigma: f64,
     /// Points fitted.
     pub points: usize,
 }
 
-/// Fits `y = k x` by least squares; `None` without a point of positive x.
+/// Fits `y = k x` with equal relative weights (see [`OriginFit`]); `None` without a point of
+/// positive x.
 pub fn fit_through_origin(points: &[(f64, f64)]) -> Option<OriginFit> {
-    let pts: Vec<_> = points
+    let ratios: Vec<f64> = points
         .iter()
         .filter(|(x, y)| x.is_finite() && y.is_finite() && *x > 0.0)
+        .map(|(x, y)| y / x)
         .collect();
-    let sxx: f64 = pts.iter().map(|(x, _)| x * x).sum();
-    if pts.is_empty() || sxx <= 0.0 {
+    if ratios.is_empty() {
         return None;
     }
-    let slope = pts.iter().map(|(x, y)| x * y).sum::<f64>() / sxx;
-    let sigma = if pts.len() > 1 {
-        let ss: f64 = pts.iter().map(|(x, y)| (y - slope * x).powi(2)).sum();
-        (ss / (pts.len() - 1) as f64 / sxx).sqrt()
+    let n = ratios.len() as f64;
+    let slope = ratios.iter().sum::<f64>() / n;
+    let sigma = if ratios.len() > 1 {
+        let var = ratios.iter().map(|r| (r - slope).powi(2)).sum::<f64>() / (n - 1.0);
+        (var / n).sqrt()
     } else {
         0.0
     };
     Some(OriginFit {
         slope,
         sigma,
-        points: pts.len(),
+        points: ratios.len(),
     })
 }
 
@@ -952,6 +961,11 @@ mod tests {
         assert!((f.slope - 10.0).abs() < 1e-12);
         assert!(f.sigma < 1e-12);
         assert!(fit_through_origin(&[(0.0, 1.0)]).is_none());
+        // Equal relative weights: a point 100 times further out does not decide the slope.
+        // Ratios 9, 11 and 13 give 11 +- 2/sqrt(3); the unweighted fit would give 13.0.
+        let f = fit_through_origin(&[(1.0, 9.0), (1.0, 11.0), (100.0, 1300.0)]).unwrap();
+        assert!((f.slope - 11.0).abs() < 1e-12, "{f:?}");
+        assert!((f.sigma - 2.0 / 3f64.sqrt()).abs() < 1e-12, "{f:?}");
     }
 
     /// At fixed v = 0, the acquisition time falls with eta at least as fast as 1/eta (the

@@ -25,8 +25,10 @@ use skyclock_wire::ports::{
 use skyclock_wire::qos::{EventQos, PubSubQos};
 use skyclock_wire::{names, Channel, LinkId, LinkStateMsg, Party, RunId};
 
-/// Logs to stderr with `tracing`; `RUST_LOG` overrides the level (default `info`).
+/// Logs to stderr with `tracing`; `RUST_LOG` overrides the level (default `info`). iceoryx2's
+/// own log shows errors only, unless `IOX2_LOG_LEVEL` says otherwise.
 pub fn init_tracing() {
+    skyclock_wire::ports::quiet_iceoryx2();
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     tracing_subscriber::fmt()

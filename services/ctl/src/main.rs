@@ -97,6 +97,7 @@ struct SummaryArgs {
 }
 
 fn main() -> Result<()> {
+    skyclock_wire::ports::quiet_iceoryx2();
     match Args::parse().command {
         Command::Cleanup(a) => {
             let n = remove_dead_nodes()?;

@@ -299,6 +299,14 @@ pub fn query_client(
         .map_err(|e| PortError::iceoryx("create query client", service.name().as_str(), e))
 }
 
+/// Lets iceoryx2 print only its errors (and worse) on stderr, unless `IOX2_LOG_LEVEL` says
+/// otherwise (`fatal`, `error`, `warn`, `info`, `debug`, `trace`), so that a user reads
+/// skyclock's own messages: iceoryx2 warns at `warn` on every process that no config file was
+/// loaded, which skyclock never uses. Every skyclock process calls this first.
+pub fn quiet_iceoryx2() {
+    set_log_level_from_env_or(LogLevel::Error);
+}
+
 /// Removes the stale resources (in /dev/shm and the iceoryx2 root directory) of every dead
 /// node of this user, for example after a `kill -9`. Returns how many dead nodes were cleaned.
 pub fn remove_dead_nodes() -> Result<usize, PortError> {

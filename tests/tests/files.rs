@@ -1,7 +1,7 @@
 //! Process tests of how the recorder and the replay treat files on disk (issue 17): the
 //! recorder never overwrites an earlier recording unless `--force`, creates its files before
 //! it subscribes and reports a failure; the replay drops a1 events flagged as rollovers unless
-//! `--keep-flagged-a1`; `scripts/replay` takes `--backpressure-deadline-ms` and prints its help
+//! `--keep-flagged-a1`, and waits for a stopped correlator at `--speed max`; `scripts/replay` takes `--backpressure-deadline-ms` and prints its help
 //! alone. None of them needs a source: each is a few seconds at most.
 
 use std::path::{Path, PathBuf};
@@ -217,6 +217,88 @@ fn the_replay_drops_a1_events_flagged_as_rollovers_unless_kept() {
         assert!(text.contains(said), "{text}");
         assert!(run.leftovers().is_empty());
     }
+}
+
+/// At `--speed max` the replay waits for a busy correlator instead of discarding (issue 14):
+/// with the correlator stopped (SIGSTOP) for 1.5 s mid-replay, the default deadline loses no
+/// batch, while the paced default of 200 ms, given explicitly, does.
+#[test]
+fn the_replay_at_max_speed_waits_for_a_stopped_correlator() {
+    let link = "flow";
+    // 100 s of tags on two channels per party, 2e3/s each: 40 000 batches of 10 ms in all,
+    // which take the replay seconds even at --speed max.
+    let mut files = Vec::new();
+    let dir = std::env::temp_dir().join(format!("skyclock-flow-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for party in ["a", "b"] {
+        let mut tags = skyclock_timetags::TimeTags::default();
+        for ch in [0u8, 1] {
+            let v: Vec<u64> = (0..200_000u64)
+                .map(|k| 1_000_000_000 + k * 500_000_000 + u64::from(ch) * 7)
+                .collect();
+            tags.channels.insert(ch, v);
+        }
+        let path = dir.join(format!("{party}.ptu"));
+        let one_ps = std::num::NonZeroU32::new(1).unwrap();
+        std::fs::write(&path, skyclock_timetags::ptu::write(&tags, one_ps).unwrap()).unwrap();
+        files.push(format!("{}={link}:{party}:0,1", path_str(&path)));
+    }
+    for (deadline, lossless) in [(None, true), (Some("200"), false)] {
+        let mut run = Run::new("flow", &[link], DEADLINE);
+        let out = run.dir.join("out");
+        std::fs::create_dir_all(&out).unwrap();
+        let corr = strings(&[
+            "--run-id",
+            &run.id,
+            "--links",
+            link,
+            "--out-dir",
+            &path_str(&out),
+            "--exit-when-idle",
+            "--no-aux",
+        ]);
+        let c = run.spawn("correlator", "skyclock-correlator", &corr);
+        let report = run.dir.join("replay.json");
+        let published = run.dir.join("published.csv");
+        let mut args = strings(&[
+            "--run-id",
+            &run.id,
+            "--speed",
+            "max",
+            "--report",
+            &path_str(&report),
+            "--publish-log",
+            &path_str(&published),
+        ]);
+        if let Some(ms) = deadline {
+            args.extend(strings(&["--backpressure-deadline-ms", ms]));
+        }
+        args.extend(files.iter().cloned());
+        let r = run.spawn("replay", "skyclock-replay", &args);
+        // Stop the correlator once the replay is publishing.
+        run.wait_until(
+            &[(r, "replay"), (c, "correlator")],
+            "published batches",
+            || std::fs::read_to_string(&published).is_ok_and(|t| t.lines().count() > 100),
+        );
+        run.signal(c, libc::SIGSTOP);
+        std::thread::sleep(Duration::from_millis(1500));
+        run.signal(c, libc::SIGCONT);
+        run.wait_ok(r);
+        run.wait_ok(c);
+        let v = read_json(&report);
+        let discards = v["batch_discards"].as_u64().unwrap();
+        if lossless {
+            assert_eq!(discards, 0, "flow control at --speed max: {v}");
+        } else {
+            assert!(
+                discards > 0,
+                "a 200 ms deadline past a 1.5 s stop discards: {v}"
+            );
+        }
+        assert!(run.leftovers().is_empty());
+    }
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// Runs `scripts/replay ARGS` under a watchdog.

@@ -97,9 +97,13 @@ struct Args {
     #[arg(long, default_value_t = 500)]
     connect_grace_ms: u64,
     /// How long a send retries on a subscriber's full buffer before it discards the batch for
-    /// that subscriber (counted), ms.
-    #[arg(long, default_value_t = 200)]
-    backpressure_deadline_ms: u64,
+    /// that subscriber (counted), ms. Default: 200 at a recording's pace (`real` or a factor),
+    /// where a late batch is worth less than the next; [`FLOW_CONTROL_DEADLINE_MS`] at `max`,
+    /// which is flow control: the replay waits for a correlator that is busy (an acquisition
+    /// takes seconds) instead of discarding, so a file replays without loss. A dead subscriber
+    /// costs one deadline: it is cleaned up after the first discard.
+    #[arg(long)]
+    backpressure_deadline_ms: Option<u64>,
     /// After the last batch, how long the link-state publisher stays at most for its
     /// subscribers to leave, s. Dead subscribers are cleaned up as it waits.
     #[arg(long, default_value_t = 60.0)]
@@ -121,6 +125,11 @@ struct Args {
     #[arg(long)]
     print_links: bool,
 }
+
+/// The default backpressure deadline at a recording's pace, ms.
+const PACED_DEADLINE_MS: u64 = 200;
+/// The default backpressure deadline at `--speed max`, ms: long enough for any acquisition.
+const FLOW_CONTROL_DEADLINE_MS: u64 = 60_000;
 
 /// How fast to publish.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -563,7 +572,10 @@ fn run(args: Args) -> Result<()> {
         &names::node("skyclock-replay", &run_id, &[])?,
         SignalHandlingMode::HandleTerminationRequests,
     )?;
-    let deadline = Duration::from_millis(args.backpressure_deadline_ms);
+    let deadline = Duration::from_millis(args.backpressure_deadline_ms.unwrap_or(match pace {
+        Pace::Max => FLOW_CONTROL_DEADLINE_MS,
+        Pace::Factor(_) => PACED_DEADLINE_MS,
+    }));
     let discards = DiscardCounter::default();
     let mut ports: Vec<Port> = Vec::new();
     for inp in &inputs {

@@ -367,3 +367,29 @@ pub fn read_json(path: &Path) -> serde_json::Value {
         std::fs::read_to_string(path).unwrap_or_else(|e| panic!("read {}: {e}", path.display()));
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("parse {}: {e}", path.display()))
 }
+
+/// The truth at `t` (ps of B's clock) from B's truth CSV rows `(b_time_ps, delta_ps)`,
+/// interpolated linearly.
+pub fn truth_at(truth: &[(u64, f64)], t: u64) -> f64 {
+    let i = truth.partition_point(|&(x, _)| x < t);
+    match (i.checked_sub(1).map(|j| truth[j]), truth.get(i)) {
+        (Some((t0, d0)), Some(&(t1, d1))) if t1 > t0 => {
+            d0 + (d1 - d0) * (t - t0) as f64 / (t1 - t0) as f64
+        }
+        (_, Some(&(_, d))) | (Some((_, d)), None) => d,
+        (None, None) => panic!("empty truth"),
+    }
+}
+
+/// B's truth CSV of `run` (written by [`LinkArgs::source`]) as `(b_time_ps, delta_ps)` rows.
+pub fn truth(run: &Run) -> Vec<(u64, f64)> {
+    read_csv(&run.dir.join("truth.csv"))
+        .iter()
+        .map(|r| {
+            (
+                r["b_time_ps"].parse().unwrap(),
+                r["delta_ps"].parse().unwrap(),
+            )
+        })
+        .collect()
+}

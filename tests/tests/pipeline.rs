@@ -5,7 +5,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use iceoryx2::prelude::*;
-use skyclock_tests::{read_csv, read_json, LinkArgs, Run};
+use skyclock_tests::{read_csv, read_json, truth, truth_at, LinkArgs, Run};
 use skyclock_wire::ports::{create_node, message_publisher, open_message_service, DiscardCounter};
 use skyclock_wire::qos::PubSubQos;
 use skyclock_wire::{names, LinkId, RunId, TruthMsg};
@@ -31,30 +31,6 @@ fn run_to_end(run: &mut Run, l: &LinkArgs, out: &Path) {
     run.wait_ok(c);
     // The geometry service leaves once its subscriber is gone.
     run.wait_ok(g);
-}
-
-/// The truth at `t` from B's truth CSV, interpolated linearly.
-fn truth_at(truth: &[(u64, f64)], t: u64) -> f64 {
-    let i = truth.partition_point(|&(x, _)| x < t);
-    match (i.checked_sub(1).map(|j| truth[j]), truth.get(i)) {
-        (Some((t0, d0)), Some(&(t1, d1))) if t1 > t0 => {
-            d0 + (d1 - d0) * (t - t0) as f64 / (t1 - t0) as f64
-        }
-        (_, Some(&(_, d))) | (Some((_, d)), None) => d,
-        (None, None) => panic!("empty truth"),
-    }
-}
-
-fn truth(run: &Run) -> Vec<(u64, f64)> {
-    read_csv(&run.dir.join("truth.csv"))
-        .iter()
-        .map(|r| {
-            (
-                r["b_time_ps"].parse().unwrap(),
-                r["delta_ps"].parse().unwrap(),
-            )
-        })
-        .collect()
 }
 
 #[test]

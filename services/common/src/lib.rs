@@ -144,6 +144,14 @@ pub fn linger(
     }
 }
 
+/// Reads a channel-delay calibration file (`--delays FILE` of the sources and the correlator;
+/// format in `skyclock_timetags::delays`).
+pub fn read_delays(path: &std::path::Path) -> Result<skyclock_timetags::delays::DelaysFile> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("read {}", path.display()))?;
+    skyclock_timetags::delays::DelaysFile::parse(&text)
+        .with_context(|| format!("in {}", path.display()))
+}
+
 /// One batch stream of a run: a link's party's channel, its service and a subscriber.
 pub struct BatchPort {
     /// Index of the link in the list the subscriptions were opened for.

@@ -17,7 +17,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::*;
 use serde_json::{json, Value};
-use skyclock_correlate::{AcquireParams, AuxSample, CorrelatorParams};
+use skyclock_correlate::{AcquireParams, AuxSample, ChannelDelays, CorrelatorParams};
 use skyclock_pipeline::convert::{estimate_msg, STREAMS};
 use skyclock_pipeline::feed::LinkFeed;
 use skyclock_pipeline::fit::weighted_line;
@@ -26,7 +26,7 @@ use skyclock_pipeline::sequence::Arrival;
 use skyclock_plots::estimates::{
     estimates_png, no_fit_png, ClockModel, Estimate, Estimates, State,
 };
-use skyclock_service::{iox, main_with, parse_link_ids, IdleWatch, RunSubscriptions};
+use skyclock_service::{iox, main_with, parse_link_ids, read_delays, IdleWatch, RunSubscriptions};
 use skyclock_wire::clock::monotonic_ns;
 use skyclock_wire::ports::{
     create_node, message_publisher, open_message_service, open_wakeup_service, DiscardCounter, Ipc,
@@ -61,6 +61,12 @@ struct Args {
     /// service is then needed.
     #[arg(long)]
     no_aux: bool,
+    /// Channel-delay calibration file (TOML, `[links.<link id>]` with `a_local_ps`,
+    /// `a_remote_ps`, `b_local_ps`, `b_remote_ps`, ps): the known delays, subtracted from
+    /// every estimate. Every correlated link needs a table. Default: no delays known, and an
+    /// unknown delay biases delta by half the difference it makes between the directions.
+    #[arg(long)]
+    delays: Option<PathBuf>,
     /// Use the predicted range rate but not the predicted non-reciprocity (subtract 0).
     #[arg(long)]
     no_nonreciprocity_correction: bool,
@@ -150,6 +156,35 @@ fn run(args: Args) -> Result<()> {
     };
     params.validate()?;
     let link_ids = parse_link_ids(&args.links)?;
+    // Each link's parameters: the shared ones, with that link's calibrated channel delays.
+    let link_params = match &args.delays {
+        None => vec![params.clone(); link_ids.len()],
+        Some(path) => {
+            let file = read_delays(path)?;
+            link_ids
+                .iter()
+                .map(|id| -> Result<CorrelatorParams> {
+                    let d = file
+                        .link(&id.to_string())
+                        .with_context(|| format!("--delays {}", path.display()))?;
+                    info!(
+                        link = %id,
+                        "channel delays subtracted: A local {} ps, A remote {} ps, B local {} ps, B remote {} ps (delta correction {} ps)",
+                        d.a_local_ps, d.a_remote_ps, d.b_local_ps, d.b_remote_ps, d.delta_bias_ps()
+                    );
+                    let mut p = params.clone();
+                    p.delays = ChannelDelays {
+                        a_local_ps: d.a_local_ps,
+                        a_remote_ps: d.a_remote_ps,
+                        b_local_ps: d.b_local_ps,
+                        b_remote_ps: d.b_remote_ps,
+                    };
+                    p.validate()?;
+                    Ok(p)
+                })
+                .collect::<Result<_>>()?
+        }
+    };
     std::fs::create_dir_all(&args.out_dir)
         .with_context(|| format!("create {}", args.out_dir.display()))?;
     let node = create_node(
@@ -168,7 +203,7 @@ fn run(args: Args) -> Result<()> {
     // instead of this process growing without limit.
     let (tx, rx) = mpsc::sync_channel::<Msg>(WORKER_QUEUE);
     let worker = {
-        let (run_id, link_ids, params) = (run_id, link_ids.clone(), params.clone());
+        let (run_id, link_ids) = (run_id, link_ids.clone());
         let out_dir = args.out_dir.clone();
         let nonreciprocity = !args.no_nonreciprocity_correction;
         let every = Duration::from_secs_f64(args.summary_every_s.max(0.1));
@@ -179,7 +214,7 @@ fn run(args: Args) -> Result<()> {
                     rx,
                     run_id,
                     &link_ids,
-                    params,
+                    link_params,
                     &out_dir,
                     nonreciprocity,
                     every,
@@ -310,7 +345,7 @@ fn correlate(
     rx: mpsc::Receiver<Msg>,
     run_id: RunId,
     link_ids: &[LinkId],
-    params: CorrelatorParams,
+    link_params: Vec<CorrelatorParams>,
     out_dir: &Path,
     nonreciprocity: bool,
     every: Duration,
@@ -322,7 +357,7 @@ fn correlate(
     )?;
     let discards = DiscardCounter::default();
     let mut links = Vec::new();
-    for &id in link_ids {
+    for (&id, params) in link_ids.iter().zip(link_params) {
         let name = names::estimates(&run_id, &id)?;
         let svc = open_message_service::<SyncEstimateMsg>(&node, &name, &PubSubQos::ESTIMATE)?;
         let publisher =
@@ -342,7 +377,7 @@ fn correlate(
         links.push(LinkRun {
             r: LinkResult {
                 id,
-                feed: LinkFeed::new(params.clone())?,
+                feed: LinkFeed::new(params)?,
                 last: None,
                 last_locked: None,
                 estimates: 0,
@@ -406,8 +441,9 @@ fn correlate(
     let mut out = Vec::new();
     for mut l in links {
         l.csv.flush()?;
-        write_stability(out_dir, &l.r, params.interval_ps as f64 / 1e12)?;
-        write_figure(out_dir, &l.r, params.interval_ps as f64 / 1e12);
+        let interval_s = l.r.feed.params().interval_ps as f64 / 1e12;
+        write_stability(out_dir, &l.r, interval_s)?;
+        write_figure(out_dir, &l.r, interval_s);
         out.push(l.r);
     }
     Ok((out, lat))

@@ -17,7 +17,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use skyclock_photons::{truth_at, Batch, Emulator, LinkConfig, Side};
-use skyclock_service::sleep_until;
+use skyclock_service::{read_delays, sleep_until};
 use skyclock_sky::{Link, SatId, Station};
 use skyclock_wire::ports::{
     batch_publisher, create_node, message_publisher, open_batch_service, open_message_service,
@@ -54,6 +54,11 @@ struct Args {
     /// Built-in scenario name (single-orbit, master-clock, realistic) or TOML file.
     #[arg(long, default_value = "realistic")]
     scenario: String,
+    /// Channel-delay file (TOML, `[links.<link id>]` with `a_local_ps`, `a_remote_ps`,
+    /// `b_local_ps`, `b_remote_ps`): the fixed latency each detector channel adds to its tags,
+    /// injected into the emulation as real instruments add it. Default: no delays.
+    #[arg(long)]
+    delays: Option<PathBuf>,
     /// Ground station of the link (party A): catalogue name or `LAT,LON` in degrees (negative
     /// values too: `--station -33.87,151.21`).
     #[arg(long, default_value = "New York", allow_hyphen_values = true)]
@@ -149,6 +154,21 @@ fn run(args: Args) -> Result<()> {
             .context("--sat")?,
     };
     let mut cfg = LinkConfig::from_sky(&scenario, &link, args.seed);
+    if let Some(path) = &args.delays {
+        // The instrument delays of this link's four channels, as real detectors add them
+        // (docs/model.md section 8); every source of the link reads the same file.
+        let d = read_delays(path)?
+            .link(&args.link_id)
+            .with_context(|| format!("--delays {}", path.display()))?;
+        cfg.a.local.delay_ps = d.a_local_ps;
+        cfg.a.remote.delay_ps = d.a_remote_ps;
+        cfg.b.local.delay_ps = d.b_local_ps;
+        cfg.b.remote.delay_ps = d.b_remote_ps;
+        info!(
+            "channel delays injected from {}: A local {} ps, A remote {} ps, B local {} ps, B remote {} ps (delta bias if uncalibrated {} ps)",
+            path.display(), d.a_local_ps, d.a_remote_ps, d.b_local_ps, d.b_remote_ps, d.delta_bias_ps()
+        );
+    }
     cfg.b.clock.offset_ps = args.delta_ps;
     cfg.b.clock.freq_offset = args.freq_offset;
     if let Some(r) = args.rate_hz {

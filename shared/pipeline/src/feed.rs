@@ -168,6 +168,11 @@ impl LinkFeed {
         }
     }
 
+    /// The correlator parameters of this feed (its grid origin is set per correlator).
+    pub fn params(&self) -> &CorrelatorParams {
+        &self.params
+    }
+
     /// The next estimate, if its interval's data are complete.
     pub fn poll(&mut self) -> Option<Estimate> {
         self.corr.as_mut()?.poll()

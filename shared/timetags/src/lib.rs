@@ -11,7 +11,9 @@
 //! - [`csv`]: `channel,timestamp_ps` text lines;
 //! - [`native`]: skyclock's own recording format, with CRC32 chunks, stream sequence ranges,
 //!   gaps and the run's predicted link states;
-//! - [`fuzz`]: one entry point per reader that asserts its invariants, for fuzzers.
+//! - [`fuzz`]: one entry point per reader that asserts its invariants, for fuzzers;
+//! - [`delays`]: the channel-delay calibration file (TOML) that the sources inject and the
+//!   correlator subtracts.
 //!
 //! Every reader returns a [`TimeTags`]: detection times in picoseconds, grouped per channel and
 //! sorted, with the header metadata and the counts of non-detection records. Readers never
@@ -37,6 +39,7 @@
 
 pub mod a1;
 pub mod csv;
+pub mod delays;
 mod error;
 mod format;
 pub mod fuzz;

@@ -30,11 +30,13 @@ SKYCLOCK_BIN="$CARGO_TARGET_DIR/release/skyclock"
 SKYCLOCK_SERVICES=(skyclock-source skyclock-geometry skyclock-correlator skyclock-recorder skyclock-replay skyclock-ctl)
 SKYCLOCK_BIN_DIR="$CARGO_TARGET_DIR/release"
 
-# Builds the service binaries (release); the tests run them too.
+# Builds the service binaries and the skyclock CLI (release, in one cargo run): the process
+# tests run the services, and the README's examples (tests/tests/readme.rs) call skyclock from
+# target/release.
 build_services() {
   need_toolchain
   local pkgs=()
-  for s in "${SKYCLOCK_SERVICES[@]}"; do pkgs+=(-p "$s"); done
-  say "building the services (cargo build --release --locked ${pkgs[*]})"
+  for s in "${SKYCLOCK_SERVICES[@]}" skyclock; do pkgs+=(-p "$s"); done
+  say "building the services and the CLI (cargo build --release --locked ${pkgs[*]})"
   (cd "$SKYCLOCK_ROOT" && cargo build --release --locked "${pkgs[@]}")
 }

@@ -1,6 +1,9 @@
 //! What the subcommands share: scenarios, stations, holdover flags, progress bars, output paths.
 
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use clap::ValueEnum;
@@ -144,12 +147,32 @@ pub enum Format {
     Json,
 }
 
-/// A progress bar on stderr; indicatif hides it when stderr is not a terminal.
-pub struct Bar(pub ProgressBar);
+/// Progress on stderr: an indicatif bar when stderr is a terminal, else plain lines
+/// (`MESSAGE: DONE/LEN (PCT %), SECS s`), one at each tenth of the work done, so that a long
+/// command run from a script or CI still says how far it has got.
+pub struct Bar(Shown);
+
+enum Shown {
+    Terminal(ProgressBar),
+    Plain {
+        message: String,
+        len: u64,
+        done: AtomicU64,
+        start: Instant,
+    },
+}
 
 impl Bar {
     /// A bar of `len` units with a message.
     pub fn new(len: u64, message: &str) -> Bar {
+        if !std::io::stderr().is_terminal() {
+            return Bar(Shown::Plain {
+                message: message.to_string(),
+                len,
+                done: AtomicU64::new(0),
+                start: Instant::now(),
+            });
+        }
         let pb = ProgressBar::new(len);
         if let Ok(style) = ProgressStyle::with_template(
             "{msg:>24} [{bar:40}] {percent:>3}% {elapsed_precise} eta {eta}",
@@ -157,19 +180,97 @@ impl Bar {
             pb.set_style(style.progress_chars("=> "));
         }
         pb.set_message(message.to_string());
-        Bar(pb)
+        Bar(Shown::Terminal(pb))
     }
+}
+
+/// Whether going from `before` to `after` done units of `len` crosses a tenth of the work (the
+/// last unit always does): the plain lines' schedule, at most 10 lines a bar.
+pub fn crosses_tenth(before: u64, after: u64, len: u64) -> bool {
+    if len == 0 || after <= before {
+        return false;
+    }
+    let tenth = |n: u64| (n.min(len) as u128 * 10 / len as u128) as u64;
+    tenth(after) > tenth(before) || (after >= len && before < len)
 }
 
 impl Progress for Bar {
     fn add(&self, units: u64) {
-        self.0.inc(units);
+        match &self.0 {
+            Shown::Terminal(pb) => pb.inc(units),
+            Shown::Plain {
+                message,
+                len,
+                done,
+                start,
+            } => {
+                let before = done.fetch_add(units, Ordering::Relaxed);
+                let after = before + units;
+                if crosses_tenth(before, after, *len) {
+                    let shown = after.min(*len);
+                    eprintln!(
+                        "{message}: {shown}/{len} ({:.0} %), {:.1} s",
+                        100.0 * shown as f64 / *len as f64,
+                        start.elapsed().as_secs_f64()
+                    );
+                }
+            }
+        }
     }
 }
 
 impl Drop for Bar {
     fn drop(&mut self) {
-        self.0.finish_and_clear();
+        if let Shown::Terminal(pb) = &self.0 {
+            pb.finish_and_clear();
+        }
+    }
+}
+
+/// A spinner on stderr for work of unknown length: on a terminal it spins, elsewhere it prints
+/// one line when the work starts and one when [`Spinner::finish`] says it is done.
+pub struct Spinner {
+    bar: Option<ProgressBar>,
+    message: String,
+    start: Instant,
+}
+
+impl Spinner {
+    /// Starts a spinner with a message.
+    pub fn new(message: &str) -> Spinner {
+        let bar = if std::io::stderr().is_terminal() {
+            let pb = ProgressBar::new_spinner();
+            pb.set_message(message.to_string());
+            pb.enable_steady_tick(std::time::Duration::from_millis(200));
+            Some(pb)
+        } else {
+            eprintln!("{message} ...");
+            None
+        };
+        Spinner {
+            bar,
+            message: message.to_string(),
+            start: Instant::now(),
+        }
+    }
+
+    /// The work is done.
+    pub fn finish(self) {
+        if self.bar.is_none() {
+            eprintln!(
+                "{}: done, {:.1} s",
+                self.message,
+                self.start.elapsed().as_secs_f64()
+            );
+        }
+    }
+}
+
+impl Drop for Spinner {
+    fn drop(&mut self) {
+        if let Some(pb) = &self.bar {
+            pb.finish_and_clear();
+        }
     }
 }
 
@@ -196,4 +297,29 @@ pub fn out_path(dir: &Path, name: &str) -> Result<PathBuf> {
 /// Formats an optional number with `digits` decimals, or a placeholder.
 pub fn opt(v: Option<f64>, digits: usize, none: &str) -> String {
     v.map_or_else(|| none.to_string(), |x| format!("{x:.digits$}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::crosses_tenth;
+
+    /// The plain progress lines of a bar of `len` units done one at a time.
+    fn lines(len: u64) -> Vec<u64> {
+        (1..=len)
+            .filter(|&n| crosses_tenth(n - 1, n, len))
+            .collect()
+    }
+
+    #[test]
+    fn plain_progress_prints_each_tenth_once_and_always_the_end() {
+        assert_eq!(lines(100), (1..=10).map(|k| 10 * k).collect::<Vec<_>>());
+        assert_eq!(lines(3), vec![1, 2, 3]);
+        assert_eq!(lines(1), vec![1]);
+        assert_eq!(lines(25), vec![3, 5, 8, 10, 13, 15, 18, 20, 23, 25]);
+        // Several units at once print one line; nothing is printed past the end or for no work.
+        assert!(crosses_tenth(0, 100, 100));
+        assert!(!crosses_tenth(100, 101, 100));
+        assert!(!crosses_tenth(0, 0, 0));
+        assert!(!crosses_tenth(4, 4, 10));
+    }
 }

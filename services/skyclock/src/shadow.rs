@@ -64,11 +64,9 @@ pub fn run(a: Args) -> Result<()> {
         mode: a.mode.mode(),
         resolution_deg: a.resolution_deg,
     };
-    let spinner = indicatif::ProgressBar::new_spinner();
-    spinner.set_message("computing shadows");
-    spinner.enable_steady_tick(std::time::Duration::from_millis(200));
+    let spinner = common::Spinner::new("computing shadows");
     let grid = shadow(&scenario, req)?;
-    spinner.finish_and_clear();
+    spinner.finish();
 
     let stem = format!("shadow-{}-{}s", common::slug(&scenario.name), a.at_s);
     let csv_path = common::out_path(&a.out_dir, &format!("{stem}.csv"))?;

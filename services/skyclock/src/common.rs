@@ -97,6 +97,35 @@ pub fn holdover(minutes: f64, window: WindowArg) -> Result<Holdover> {
     Ok(Holdover::new(minutes * 60.0, window.kind())?)
 }
 
+/// What an emulated link injects on B's clock, and how the acquisition searches: the flags
+/// that `skyclock link` and `skyclock calibrate` share.
+#[derive(Debug, clap::Args)]
+pub struct Injection {
+    /// Injected clock offset of B against A (delta), ps.
+    #[arg(long, default_value_t = 12_345_678.9, value_name = "PS")]
+    pub delta_ps: f64,
+    /// Injected fractional frequency offset of B's clock (dimensionless).
+    #[arg(long, default_value_t = 0.0)]
+    pub freq_offset: f64,
+    /// Offset search range, +- ms.
+    #[arg(long, default_value_t = 100.0, value_name = "MS")]
+    pub offset_range_ms: f64,
+    /// Do not give the correlator the predicted range rate (search the drift blind).
+    #[arg(long)]
+    pub no_prior: bool,
+}
+
+impl Injection {
+    /// The offset search range, ps, checked to be in (0, 1000] ms.
+    pub fn offset_range_ps(&self) -> Result<f64> {
+        let ms = self.offset_range_ms;
+        if !(ms.is_finite() && ms > 0.0 && ms <= 1000.0) {
+            bail!("--offset-range-ms {ms} must be in (0, 1000]");
+        }
+        Ok(ms * 1e9)
+    }
+}
+
 /// Output format of figures.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Format {

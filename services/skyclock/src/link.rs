@@ -35,18 +35,8 @@ pub struct Args {
     /// significant peak; the status then says so.
     #[arg(long, default_value_t = 20.0, value_name = "MS")]
     pub acq_ms: f64,
-    /// Injected clock offset of B against A (delta), ps.
-    #[arg(long, default_value_t = 12_345_678.9, value_name = "PS")]
-    pub delta_ps: f64,
-    /// Injected fractional frequency offset of B's clock.
-    #[arg(long, default_value_t = 0.0)]
-    pub freq_offset: f64,
-    /// Offset search range, +- ms.
-    #[arg(long, default_value_t = 100.0, value_name = "MS")]
-    pub offset_range_ms: f64,
-    /// Do not give the correlator the predicted range rate (search the drift blind).
-    #[arg(long)]
-    pub no_prior: bool,
+    #[command(flatten)]
+    pub inject: common::Injection,
     /// Do not subtract the predicted non-reciprocity (shows the bias it removes).
     #[arg(long)]
     pub no_nonreciprocity_correction: bool,
@@ -89,26 +79,21 @@ pub fn run(a: Args) -> Result<()> {
     let station = Station::parse(&a.station, &scenario)?;
     let c = skyclock_sky::Constellation::new(&scenario);
     let sat = c.check(SatId::parse(&a.sat)?)?;
-    if !(a.offset_range_ms.is_finite() && a.offset_range_ms > 0.0 && a.offset_range_ms <= 1000.0) {
-        bail!(
-            "--offset-range-ms {} must be in (0, 1000]",
-            a.offset_range_ms
-        );
-    }
-    if !(a.at_s.is_finite() && a.at_s * 1e3 > a.offset_range_ms) {
+    let range_ps = a.inject.offset_range_ps()?;
+    if !(a.at_s.is_finite() && a.at_s * 1e12 > range_ps) {
         bail!(
             "--at-s {} must leave room for the offset search range before it ({} ms)",
             a.at_s,
-            a.offset_range_ms
+            a.inject.offset_range_ms
         );
     }
     let link = Link::Ground { station, sat };
     let name = link.name();
     let mut exp = LinkExperiment::new(&scenario, link, a.at_s, a.acq_ms * 1e-3, a.seed);
-    exp.config.b.clock.offset_ps = a.delta_ps;
-    exp.config.b.clock.freq_offset = a.freq_offset;
-    exp.params.offset_range_ps = a.offset_range_ms * 1e9;
-    exp.use_range_rate_prior = !a.no_prior;
+    exp.config.b.clock.offset_ps = a.inject.delta_ps;
+    exp.config.b.clock.freq_offset = a.inject.freq_offset;
+    exp.params.offset_range_ps = range_ps;
+    exp.use_range_rate_prior = !a.inject.no_prior;
     if a.no_nonreciprocity_correction {
         exp.nonreciprocity_correction = Some(false);
     }
@@ -159,7 +144,7 @@ pub fn run(a: Args) -> Result<()> {
         significance: sig,
         coincidences: coinc,
         accidentals: acc,
-        freq_offset_true: a.freq_offset,
+        freq_offset_true: a.inject.freq_offset,
         freq_offset_est: sol.map(|s| s.freq_offset),
         range_rate_true_mps: t.range_rate_mps,
         range_rate_est_mps: sol.map(|s| s.range_rate_mps),
@@ -195,7 +180,7 @@ pub fn run(a: Args) -> Result<()> {
             println!(
                 "{:<26} {:>18.3e} {:>18}",
                 "freq offset",
-                a.freq_offset,
+                a.inject.freq_offset,
                 j.freq_offset_est.map_or("-".into(), |v| format!("{v:.3e}"))
             );
             println!(

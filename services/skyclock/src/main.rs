@@ -4,6 +4,7 @@
 //! prints the paper's tables next to skyclock's values. The work lives in `skyclock-sky`; this
 //! binary parses flags, reads scenario files, shows progress and writes CSV, JSON and PNG.
 
+mod calibrate;
 mod common;
 mod convert;
 mod correlate;
@@ -49,6 +50,10 @@ enum Command {
     /// The paper's N_min measured on emulated photons: acquisition time and precision over an
     /// (eta, v_rad) sweep, with motion compensation off and on, as CSV, JSON and PNG.
     Nmin(nmin::Args),
+    /// Calibrate the acquisition estimate against the emulator's truth over whole passes,
+    /// span lengths and seeds: the distribution of z = error / sigma (mean, RMS, fraction
+    /// beyond 3 sigma) per point and overall, as CSV, JSON and PNG.
+    Calibrate(calibrate::Args),
     /// The paper's tables (arXiv:2311.11155 Tables 1 and 2) next to skyclock's computed values.
     Paper(paper::Args),
     /// What a time-tag file (a1, PTU, CSV, native) holds: format, header, channels, event
@@ -73,6 +78,7 @@ fn main() -> std::process::ExitCode {
         Command::Paper(a) => paper::run(a),
         Command::Link(a) => link::run(a),
         Command::Nmin(a) => nmin::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Convert(a) => convert::run(a),
         Command::Correlate(a) => correlate::run(a),

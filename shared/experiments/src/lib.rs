@@ -7,6 +7,7 @@
 //! `skyclock link` and `skyclock nmin` commands are thin front ends over it.
 #![deny(missing_docs)]
 
+pub mod calibrate;
 pub mod link;
 pub mod nmin;
 pub mod track;

@@ -2,7 +2,7 @@
 //! and compare with the truth (issue 3, `skyclock link`).
 
 use skyclock_correlate::{
-    acquire, AcquireOutcome, AcquireParams, ChannelDelays, LinkSolution, LinkTags, Reason,
+    acquire, AcquireOutcome, AcquireParams, ChannelDelays, LinkSolution, LinkTags, Lock, Reason,
 };
 use skyclock_photons::{truth_at, Batch, Emulator, LinkConfig, PhotonError, Side, Truth};
 use skyclock_sky::{link_state, Constellation, Link, LinkState, Scenario};
@@ -111,6 +111,9 @@ pub struct LinkReport {
     pub nonreciprocity_applied_ps: f64,
     /// Tags per channel: A local, A remote, B local, B remote.
     pub tags: [usize; 4],
+    /// Both refined peaks as the correlator fitted them (per-direction positions, drifts and
+    /// standard errors), when locked.
+    pub lock: Option<Lock>,
 }
 
 impl LinkReport {
@@ -196,6 +199,7 @@ pub fn run_link(exp: &LinkExperiment) -> Result<LinkReport, ExperimentError> {
             },
             nonreciprocity_applied_ps: 0.0,
             tags: counts,
+            lock: None,
         });
     }
     let prior = exp.use_range_rate_prior.then_some(predicted.range_rate_mps);
@@ -229,6 +233,7 @@ pub fn run_link(exp: &LinkExperiment) -> Result<LinkReport, ExperimentError> {
                     accidentals: weaker.accidentals,
                     ref_time_ps: reference,
                 },
+                lock: Some(lock),
                 nonreciprocity_applied_ps: nonrec,
                 tags: counts,
             }
@@ -246,6 +251,7 @@ pub fn run_link(exp: &LinkExperiment) -> Result<LinkReport, ExperimentError> {
             },
             nonreciprocity_applied_ps: 0.0,
             tags: counts,
+            lock: None,
         },
     })
 }

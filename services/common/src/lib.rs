@@ -176,6 +176,8 @@ pub struct RunSubscriptions {
     pub link_states: Subscriber<Ipc, LinkStateMsg, ()>,
     /// One listener per service, for a WaitSet; empty without wake-ups.
     pub listeners: Vec<Listener<Ipc>>,
+    /// The links, in the order the subscriptions were opened for.
+    pub link_ids: Vec<LinkId>,
 }
 
 impl RunSubscriptions {
@@ -223,6 +225,7 @@ impl RunSubscriptions {
             ports,
             link_states,
             listeners,
+            link_ids: links.to_vec(),
         })
     }
 
@@ -250,14 +253,14 @@ impl RunSubscriptions {
     }
 
     /// Whether the producers are done at `now` ([`IdleWatch::done`]), with `received(i)`
-    /// telling whether port `i` has had data.
+    /// telling whether port `i` has had data; each stream given up without data is logged.
     pub fn producers_done(
         &self,
         watch: &mut IdleWatch,
         now: Instant,
         received: impl Fn(usize) -> bool,
-    ) -> Option<Vec<usize>> {
-        watch.done(
+    ) -> bool {
+        let Some(silent) = watch.done(
             now,
             self.ports.iter().enumerate().map(|(i, p)| {
                 (
@@ -265,7 +268,20 @@ impl RunSubscriptions {
                     p.service.dynamic_config().number_of_publishers(),
                 )
             }),
-        )
+        ) else {
+            return false;
+        };
+        for i in silent {
+            let p = &self.ports[i];
+            tracing::warn!(
+                "stream {}/{} of link {} had no publisher and no data for the idle grace of {} s; given up",
+                p.party.name(),
+                p.channel.name(),
+                self.link_ids[p.link],
+                watch.grace.as_secs_f64()
+            );
+        }
+        true
     }
 }
 

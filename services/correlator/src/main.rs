@@ -263,20 +263,11 @@ fn run(args: Args) -> Result<()> {
             last_check = Instant::now();
             // Frees the slots of dead sources (kill -9), so that their services can go.
             node.try_cleanup_dead_nodes();
-            if args.exit_when_idle {
-                if let Some(silent) =
-                    subs.producers_done(&mut idle, Instant::now(), |i| received[i] > 0)
-                {
-                    for i in silent {
-                        let p = &subs.ports[i];
-                        warn!(
-                            "stream {}/{} of link {} never had a publisher with data within --idle-grace-s {} s",
-                            p.party.name(), p.channel.name(), args.links[p.link], args.idle_grace_s
-                        );
-                    }
-                    stop_reason = "sources done";
-                    break;
-                }
+            if args.exit_when_idle
+                && subs.producers_done(&mut idle, Instant::now(), |i| received[i] > 0)
+            {
+                stop_reason = "sources done";
+                break;
             }
         }
     }

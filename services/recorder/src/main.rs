@@ -488,20 +488,13 @@ impl Recorder {
             if n == 0 && last_check.elapsed() >= Duration::from_millis(100) {
                 last_check = Instant::now();
                 node.try_cleanup_dead_nodes();
-                if args.exit_when_idle {
-                    if let Some(silent) = subs.producers_done(&mut idle, Instant::now(), |i| {
+                if args.exit_when_idle
+                    && subs.producers_done(&mut idle, Instant::now(), |i| {
                         self.counts[i].3.seq.received() > 0
-                    }) {
-                        for i in silent {
-                            let p = &subs.ports[i];
-                            warn!(
-                                "stream {}/{} of link {} never had a publisher with data within --idle-grace-s {} s",
-                                p.party.name(), p.channel.name(), args.links[p.link], args.idle_grace_s
-                            );
-                        }
-                        stop_reason = "sources done";
-                        break;
-                    }
+                    })
+                {
+                    stop_reason = "sources done";
+                    break;
                 }
             }
         }

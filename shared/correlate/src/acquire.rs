@@ -45,6 +45,7 @@ use crate::coinc::{
 use crate::error::{check_range, check_sorted, Channel, CorrelateError};
 use crate::estimate::{LinkSolution, PeakMeasure, Reason, SPEED_OF_LIGHT_MPS};
 use crate::fft::{peak_stats, Folder, Order, PeakStats};
+use crate::joint::joint_fit;
 use crate::ChannelDelays;
 
 /// The four timestamp streams of a link, each sorted, in ps on its party's clock.
@@ -319,21 +320,55 @@ pub struct Lock {
     pub ab: PeakFit,
     /// The `c_BA` peak (`T_BA`).
     pub ba: PeakFit,
+    /// Covariance of the two peaks' offsets at the reference time, ps^2: the peaks are fitted
+    /// together with one curvature (the range acceleration), which correlates them.
+    pub offsets_cov_ps2: f64,
 }
 
 impl Lock {
-    /// The link solution at the lock's reference time (model.md section 1).
+    /// The link solution at the lock's reference time (model.md section 1). Its `sigma_ps`
+    /// is delta's standard error with the peaks' covariance,
+    /// `sqrt(s_AB^2 + s_BA^2 - 2 cov) / 2`.
     pub fn solution(&self, nonreciprocity_ps: f64, delays: &ChannelDelays) -> LinkSolution {
-        LinkSolution::from_peaks(
+        let mut sol = LinkSolution::from_peaks(
             &self.ab.measure(),
             &self.ba.measure(),
             nonreciprocity_ps,
             delays,
-        )
+        );
+        let var = self.ab.sigma_ps.powi(2) + self.ba.sigma_ps.powi(2) - 2.0 * self.offsets_cov_ps2;
+        sol.sigma_ps = var.max(0.0).sqrt() / 2.0;
+        sol
+    }
+
+    /// Both peaks refined, then fitted together over the span ([`joint_fit`]); the
+    /// refinement's peaks if the joint fit cannot be made.
+    fn fitted(
+        tags: &LinkTags<'_>,
+        span: (i64, i64),
+        ab: PeakFit,
+        ba: PeakFit,
+        p: &AcquireParams,
+    ) -> Lock {
+        let peaks = [(Direction::AB, ab), (Direction::BA, ba)];
+        match joint_fit(tags, span, &peaks, 4.0 * p.resolution_ps) {
+            Some(j) => Lock {
+                ab: j.peaks[0].fit,
+                ba: j.peaks[1].fit,
+                offsets_cov_ps2: j.offsets_cov_ps2,
+            },
+            None => Lock {
+                ab,
+                ba,
+                offsets_cov_ps2: 0.0,
+            },
+        }
     }
 }
 
 /// The result of an acquisition attempt on valid input.
+// One per acquisition, returned by value: a box would buy nothing but an allocation.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum AcquireOutcome {
     /// Both peaks were found and refined.
@@ -416,13 +451,13 @@ pub fn acquire(
         }
     };
     Ok(match (ab, ba) {
-        (Ok(ab), Ok(ba)) => AcquireOutcome::Locked(Lock { ab, ba }),
+        (Ok(ab), Ok(ba)) => AcquireOutcome::Locked(Lock::fitted(tags, span, ab, ba, params)),
         (Err(f), Ok(ba)) => match retry(Direction::AB, &ba, f) {
-            Ok(ab) => AcquireOutcome::Locked(Lock { ab, ba }),
+            Ok(ab) => AcquireOutcome::Locked(Lock::fitted(tags, span, ab, ba, params)),
             Err(f) => fail(Direction::AB, f),
         },
         (Ok(ab), Err(f)) => match retry(Direction::BA, &ab, f) {
-            Ok(ba) => AcquireOutcome::Locked(Lock { ab, ba }),
+            Ok(ba) => AcquireOutcome::Locked(Lock::fitted(tags, span, ab, ba, params)),
             Err(f) => fail(Direction::BA, f),
         },
         (Err(f), Err(_)) => fail(Direction::AB, f),
@@ -498,8 +533,9 @@ pub enum PairOutcome {
 /// - `dt / (1 + df) = T(0)`, so `dt = T(0) / (1 - d) = (o - d c) / (1 - d)`.
 ///
 /// The standard errors follow to first order: with `s_o` the peak's at the centre and `s_d`
-/// the drift's, `s_T(0)^2 = s_o^2 + c^2 s_d^2` (the covariance of `o` and `d` vanishes when
-/// the coincidences' mean time is the span centre, as for a steady rate), then
+/// the drift's, `s_T(0)^2 = s_o^2 + c^2 s_d^2 - 2 c cov(o, d)` (the covariance from the final
+/// fit, `crate::joint`; it is small when the coincidences' mean time is the span centre, as
+/// for a steady rate), then
 /// `s_dt^2 = s_T(0)^2 / (1 - d)^2 + T(0)^2 s_d^2 / (1 - d)^4` (the cross term, of order
 /// `|dt| s_d`, below 0.1 ps within the default ranges, is left out) and
 /// `s_df = s_d / (1 - d)^2`. When the span shows a significant curvature
@@ -566,6 +602,12 @@ pub fn acquire_pair(
             })
         }
     };
+    // The final fit against the accidentals' own side bands, with its covariances.
+    let (fit, offset_drift_cov) =
+        match joint_fit(&tags, span, &[(dir, fit)], 4.0 * params.resolution_ps) {
+            Some(j) => (j.peaks[0].fit, j.peaks[0].offset_drift_cov_ps),
+            None => (fit, 0.0),
+        };
     let peak = PeakFit {
         line: PeakLine {
             ref_time_ps: fit.line.ref_time_ps,
@@ -579,7 +621,12 @@ pub fn acquire_pair(
     let keep = 1.0 - d;
     let t0_ps = peak.line.at(0);
     let centre_ps = peak.line.ref_time_ps as f64;
-    let sigma_t0_ps = peak.sigma_ps.hypot(centre_ps * peak.drift_sigma);
+    // T(0) = o - d c: its variance with the offset-drift covariance (the sign of the
+    // direction multiplies both, so it leaves their covariance alone).
+    let sigma_t0_ps = (peak.sigma_ps.powi(2) + (centre_ps * peak.drift_sigma).powi(2)
+        - 2.0 * centre_ps * offset_drift_cov)
+        .max(0.0)
+        .sqrt();
     Ok(PairOutcome::Locked(PairFit {
         dt_ps: t0_ps / keep,
         sigma_dt_ps: (sigma_t0_ps / keep).hypot(t0_ps * peak.drift_sigma / (keep * keep)),
@@ -781,7 +828,7 @@ fn coarse(
 
 /// Candidate pairs `(s, e)` of `dir` with B time `s` in `[lo, hi)` and `|e| <= half_ps`
 /// about `line`.
-fn collect(
+pub(crate) fn collect(
     tags: &LinkTags<'_>,
     dir: Direction,
     curve: &Curve,

@@ -56,6 +56,7 @@ mod coinc;
 mod error;
 mod estimate;
 mod fft;
+mod joint;
 mod track;
 
 #[cfg(test)]

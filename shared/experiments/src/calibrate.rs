@@ -16,6 +16,7 @@
 
 use rayon::prelude::*;
 use skyclock_correlate::{AcquireParams, Reason};
+use skyclock_photons::LinkConfig;
 use skyclock_sky::geometry::cos_zenith;
 use skyclock_sky::{link_state, Constellation, Link, Progress, Scenario};
 
@@ -214,6 +215,9 @@ pub struct CalibrationParams {
     pub use_range_rate_prior: bool,
     /// Acquisition parameters. Default [`AcquireParams::default`].
     pub acquire: AcquireParams,
+    /// A change to every trial's emulation after the default link workload is set up (e.g.
+    /// other dead times or jitters), or `None`. Default `None`.
+    pub configure: Option<fn(&mut LinkConfig)>,
 }
 
 impl CalibrationParams {
@@ -227,6 +231,7 @@ impl CalibrationParams {
             freq_offset: 0.0,
             use_range_rate_prior: true,
             acquire: AcquireParams::default(),
+            configure: None,
         }
     }
 
@@ -440,6 +445,9 @@ pub fn run_trial(
     exp.config.b.clock.freq_offset = params.freq_offset;
     exp.params = params.acquire.clone();
     exp.use_range_rate_prior = params.use_range_rate_prior;
+    if let Some(f) = params.configure {
+        f(&mut exp.config);
+    }
     let r = run_link(&exp)?;
     let outcome = match (r.outcome, r.lock) {
         (LinkOutcome::Locked { solution, .. }, Some(lock)) => {

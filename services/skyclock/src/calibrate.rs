@@ -62,7 +62,8 @@ pub struct Args {
     /// Span lengths on B's clock, ms (comma-separated), each centred on the instant.
     #[arg(long, value_delimiter = ',', default_values_t = [10.0, 30.0, 100.0, 300.0, 1000.0], value_name = "MS")]
     pub spans_ms: Vec<f64>,
-    /// Trials (seeds) per point; 30 or more for a bias of 0.2 sigma to show.
+    /// Trials (seeds) per point. The mean z of n trials has a standard error of 1/sqrt(n)
+    /// (0.18 at 30), its RMS one of about 1/sqrt(2n).
     #[arg(long, default_value_t = 30)]
     pub seeds: u32,
     /// Seed from which every trial's link seed derives.

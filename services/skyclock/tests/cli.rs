@@ -290,3 +290,41 @@ fn link_reports_failure_with_reason_and_nulls() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("not in the constellation"));
 }
+
+/// `skyclock calibrate` on one pass's culmination and a given instant, 2 seeds: every file is
+/// written, the JSON counts what the CSV lists, and the culmination has range rate 0.
+#[test]
+fn calibrate_writes_tables_json_and_png() {
+    let d = temp_dir("calibrate");
+    let v = json(&[
+        "calibrate",
+        "--scenario",
+        "single-orbit",
+        "--elevations-deg",
+        "80",
+        "--at-s",
+        "16200",
+        "--spans-ms",
+        "30",
+        "--seeds",
+        "2",
+        "--format",
+        "json",
+        "--out-dir",
+        d.to_str().unwrap(),
+    ]);
+    let points = v["points"].as_array().unwrap();
+    // 80 deg is above this pass's 36.5 deg culmination: the culmination and 16200 s only.
+    assert_eq!(points.len(), 2, "{v}");
+    assert_eq!(points[0]["phase"], "culm");
+    assert!(points[0]["range_rate_mps"].as_f64().unwrap().abs() < 1.0);
+    assert_eq!(points[1]["phase"], "at");
+    let locked: u64 = points.iter().map(|p| p["z"]["n"].as_u64().unwrap()).sum();
+    assert_eq!(v["overall"]["n"].as_u64(), Some(locked));
+    let csv = std::fs::read_to_string(d.join("calibration_points.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3);
+    let trials = std::fs::read_to_string(d.join("calibration_trials.csv")).unwrap();
+    assert_eq!(trials.lines().count(), 1 + 4);
+    let png = std::fs::read(d.join("calibration.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+}

@@ -108,15 +108,12 @@ fn errors(lock: &Lock, truth: &Truth) -> ([f64; 3], [f64; 3]) {
     )
 }
 
-/// With 50 ns dead time on a 4-5e6 /s local detector the emulated peaks sit about +10 ps
-/// (up to ~20) from `truth_at` in both directions, a walk that
-/// `emulated_peaks_about_the_truth` measures from the raw tags: it leaves delta alone, so a
-/// peak may be off by this much on top of its 5 sigma.
-const DEAD_TIME_WALK_PS: f64 = 30.0;
-
 /// Locks `span_s` of the default workload at `at_s` and lands within 5 sigma of the truth in
-/// delta (and within 5 sigma plus the dead-time walk in each peak), with peaks of the
-/// detectors' ~500 ps pair jitter.
+/// delta and in each peak, with peaks of the detectors' ~500 ps pair jitter. With 50 ns dead
+/// time on a 4-5e6 /s local detector the emulated peaks sit about +10 ps from `truth_at` in
+/// both directions (`emulated_peaks_about_the_truth` measures it from the raw tags): the
+/// accidentals' dead-time step, which the acquisition's joint fit subtracts (issue 16), so no
+/// allowance is made for it here.
 fn check_locks(at_s: f64, span_s: f64, seed: u64, prior: bool) {
     let span = emulate(at_s, span_s, seed, true);
     let (out, secs) = span.acquire(prior);
@@ -140,10 +137,7 @@ fn check_locks(at_s: f64, span_s: f64, seed: u64, prior: bool) {
     let context = format!("t {at_s} s, prior {prior}: errors {err:?}, sigmas {sigma:?}");
     assert!(err[2].abs() < 5.0 * sigma[2], "delta: {context}");
     for k in 0..2 {
-        assert!(
-            err[k].abs() < 5.0 * sigma[k] + DEAD_TIME_WALK_PS,
-            "peak {k}: {context}"
-        );
+        assert!(err[k].abs() < 5.0 * sigma[k], "peak {k}: {context}");
     }
     for rms in [lock.ab.rms_ps, lock.ba.rms_ps] {
         assert!((420.0..600.0).contains(&rms), "rms {rms}: {context}");

@@ -244,6 +244,18 @@ impl RunSubscriptions {
         Ok(true)
     }
 
+    /// Attaches every listener to `waitset`; the wake-ups last as long as the guards.
+    pub fn attach<'w>(
+        &'w self,
+        waitset: &'w WaitSet<Ipc>,
+    ) -> Result<Vec<iceoryx2::waitset::WaitSetGuard<'w, 'w, Ipc>>> {
+        self.listeners
+            .iter()
+            .map(|l| waitset.attach_notification(l))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(iox("attach listener"))
+    }
+
     /// Drains every listener (after a WaitSet wake-up).
     pub fn drain_listeners(&self) -> Result<()> {
         for l in &self.listeners {

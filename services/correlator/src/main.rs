@@ -235,12 +235,7 @@ fn run(args: Args) -> Result<()> {
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
         .map_err(iox("create waitset"))?;
-    let _guards = subs
-        .listeners
-        .iter()
-        .map(|l| waitset.attach_notification(l))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(iox("attach listener"))?;
+    let _guards = subs.attach(&waitset)?;
     let mut last_check = Instant::now();
     let mut spins = 0u64;
     let mut stop_reason = "signal";

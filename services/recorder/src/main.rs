@@ -461,12 +461,7 @@ impl Recorder {
         let waitset = WaitSetBuilder::new()
             .create::<Ipc>()
             .map_err(iox("create waitset"))?;
-        let _guards = subs
-            .listeners
-            .iter()
-            .map(|l| waitset.attach_notification(l))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(iox("attach listener"))?;
+        let _guards = subs.attach(&waitset)?;
         let mut last_check = Instant::now();
         let mut last_sync = Instant::now();
         let fsync_every = Duration::from_millis(args.fsync_interval_ms.max(1));

@@ -8,8 +8,12 @@
 //!   JSON; with `--plot-dir`, also each link's estimate error against the truth over the run
 //!   as `error-<link>.png`. It reads files only; it is the reporting side, which may know the
 //!   truth.
+//! - `link-plan`: the links a station pair needs and their sync sessions, from the sky model,
+//!   as a plan file for `skyclock-source --plan` (module `link_plan`).
 //! - `query`: asks a running geometry service for a link's predicted state at a sim time
 //!   (request-response), and prints it with units, or as JSON.
+
+mod link_plan;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -43,6 +47,9 @@ enum Command {
     Summary(SummaryArgs),
     /// Ask the run's geometry service for a link's predicted state at a sim time.
     Query(QueryArgs),
+    /// Plan the links a station pair needs and their sync sessions, from the sky model; print
+    /// each link's `ID=A~B` and write the plan file for `skyclock-source --plan`.
+    LinkPlan(link_plan::LinkPlanArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -138,6 +145,7 @@ fn main() -> Result<()> {
         }
         Command::Summary(a) => summary(&a),
         Command::Query(a) => query(&a),
+        Command::LinkPlan(a) => link_plan::link_plan(&a),
     }
 }
 

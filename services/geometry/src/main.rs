@@ -31,6 +31,7 @@ use skyclock_wire::{
     names, LinkId, LinkStateMsg, LinkStateQuery, LinkStateReply, QueryStatus, RunId,
 };
 use skyclock_world::LinkSpec;
+use skyclock_world::schedule::PlanFile;
 use tracing::{info, warn};
 
 /// Pacing of the publication.
@@ -55,6 +56,11 @@ struct Args {
     /// A served link, `ID=A~B` (A a station or `M:K`, B `M:K`); repeat for more links.
     #[arg(long = "link", default_value = "ny-0-3=New York~0:3")]
     links: Vec<String>,
+    /// A link plan (`skyclock-ctl link-plan`): serve its links instead of --link, with states
+    /// only around their sync sessions (each session plus the lead and a step on each side),
+    /// so that a day of sessions costs only their states.
+    #[arg(long)]
+    plan: Option<std::path::PathBuf>,
     /// Sim time the run starts at, s after the scenario epoch.
     #[arg(long, default_value_t = 16_075.0)]
     at_s: f64,
@@ -184,9 +190,26 @@ fn run(args: Args) -> Result<()> {
     let run_id = RunId::new(&args.run_id).context("--run-id")?;
     let scenario = skyclock_world::load_scenario(&args.scenario)?;
     let constellation = Constellation::new(&scenario);
-    let links = skyclock_world::parse_links(&args.links, &scenario)?;
+    let plan = args
+        .plan
+        .as_deref()
+        .map(|p| PlanFile::read(p, &scenario))
+        .transpose()?;
+    let links = match &plan {
+        Some(p) => p.link_specs(&scenario)?,
+        None => skyclock_world::parse_links(&args.links, &scenario)?,
+    };
     let step = args.step_s.unwrap_or(scenario.time.step_s);
     anyhow::ensure!(step > 0.0 && step.is_finite(), "--step-s must be > 0");
+    // The steps to publish, each with the links it serves: every link at every step of the
+    // run, or a plan's sessions.
+    let every: Vec<usize> = (0..links.len()).collect();
+    let steps: Vec<(i64, Vec<usize>)> = match &plan {
+        Some(p) => p.state_steps(args.lead_s, step).into_iter().collect(),
+        None => skyclock_world::state_steps(args.at_s, args.duration_s, args.lead_s, step)
+            .map(|k| (k, every.clone()))
+            .collect(),
+    };
     anyhow::ensure!(args.duration_s > 0.0, "--duration-s must be > 0");
 
     let node = create_node(
@@ -242,7 +265,6 @@ fn run(args: Args) -> Result<()> {
         .update_connections()
         .map_err(|e| anyhow::anyhow!("update connections: {e:?}"))?;
 
-    let steps = skyclock_world::state_steps(args.at_s, args.duration_s, args.lead_s, step);
     if args.at_s - args.lead_s - step < 0.0 {
         info!(
             "the run starts within the lead plus a step of the epoch: states begin at 0 s, the \
@@ -252,7 +274,7 @@ fn run(args: Args) -> Result<()> {
     let started = Instant::now();
     let mut sent = 0u64;
     let mut stopped = false;
-    for k in steps {
+    for (k, served) in steps {
         let t = k as f64 * step;
         if args.speed == Speed::Real {
             let due = Duration::from_secs_f64((t - args.at_s - args.lead_s).max(0.0));
@@ -267,7 +289,7 @@ fn run(args: Args) -> Result<()> {
                 break;
             }
         }
-        for l in &links {
+        for l in served.iter().map(|&i| &links[i]) {
             let st = link_state(&scenario, &constellation, &l.link, t);
             publisher
                 .send_copy(state_msg(

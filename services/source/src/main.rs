@@ -24,8 +24,9 @@ use skyclock_wire::ports::{
     DiscardCounter, Ipc,
 };
 use skyclock_wire::qos::{EventQos, PubSubQos};
-use skyclock_wire::{names, split_span, BatchHeader, Channel, Party, RunId, TruthMsg};
+use skyclock_wire::{names, split_span, BatchHeader, Channel, LinkId, Party, RunId, TruthMsg};
 use skyclock_world::plan::{sessions, Plan, PlanParams, Session};
+use skyclock_world::schedule::PlanFile;
 use skyclock_world::{InjectedDelay, LinkSpec};
 use tracing::{info, warn};
 
@@ -55,6 +56,12 @@ struct Args {
         allow_hyphen_values = true
     )]
     link: String,
+    /// A link plan (`skyclock-ctl link-plan`) instead of --link: emulate this party of every
+    /// link in it, each with the plan's seed and sync sessions (--seed, --session-s and
+    /// --session-period-s are then the plan's), interleaved in sim time. --publish-log and
+    /// --truth-csv then need `{link}` in their paths.
+    #[arg(long, conflicts_with_all = ["link", "session_s"])]
+    plan: Option<PathBuf>,
     /// Which party this process is: `a` (the ground station, or the satellite with the
     /// smaller `M:K`) or `b`.
     #[arg(long)]
@@ -159,6 +166,42 @@ fn main() {
     skyclock_service::main_with(|| run(Args::parse()));
 }
 
+/// One link this process emulates: its configuration, sessions, emulator, ports and files.
+struct LinkRun {
+    link_id: LinkId,
+    link: skyclock_sky::Link,
+    cfg: LinkConfig,
+    schedule: Vec<Session>,
+    plans: Vec<Plan>,
+    emulator: Emulator,
+    streams: Vec<Stream>,
+    truth: Option<iceoryx2::port::publisher::Publisher<Ipc, TruthMsg, ()>>,
+    truth_csv: Option<BufWriter<File>>,
+    log: Option<BufWriter<File>>,
+}
+
+/// A link to emulate: its `ID=A~B`, its photon seed, and its session starts (from a plan), or
+/// `None` for the command line's schedule.
+struct LinkInput {
+    spec: String,
+    seed: u64,
+    sessions_s: Option<Vec<f64>>,
+    session_s: Option<f64>,
+}
+
+/// A per-link file path: `{link}` in it is replaced by the link id. With several links the
+/// path must have it, or every link would write one file.
+fn per_link_path(path: &std::path::Path, link_id: &LinkId, links: usize, flag: &str) -> Result<PathBuf> {
+    let text = path.display().to_string();
+    if text.contains("{link}") {
+        Ok(PathBuf::from(text.replace("{link}", &link_id.to_string())))
+    } else if links > 1 {
+        anyhow::bail!("{flag} {text}: with several links (--plan) the path needs {{link}}, which each link's id replaces")
+    } else {
+        Ok(path.to_path_buf())
+    }
+}
+
 fn run(args: Args) -> Result<()> {
     let party = Party::from_name(&args.party).context("--party")?;
     let side = match party {
@@ -167,9 +210,347 @@ fn run(args: Args) -> Result<()> {
     };
     let run_id = RunId::new(&args.run_id).context("--run-id")?;
     let scenario = skyclock_world::load_scenario(&args.scenario)?;
-    let LinkSpec { id: link_id, link } =
-        LinkSpec::parse(&args.link, &scenario).context("--link")?;
-    let mut cfg = LinkConfig::from_sky(&scenario, &link, args.seed);
+    let inputs: Vec<LinkInput> = match &args.plan {
+        Some(path) => {
+            let plan = PlanFile::read(path, &scenario)?;
+            plan.links
+                .iter()
+                .map(|l| LinkInput {
+                    spec: l.spec.clone(),
+                    seed: l.seed,
+                    sessions_s: Some(l.sessions_s.clone()),
+                    session_s: Some(plan.session_s),
+                })
+                .collect()
+        }
+        None => vec![LinkInput {
+            spec: args.link.clone(),
+            seed: args.seed,
+            sessions_s: None,
+            session_s: args.session_s,
+        }],
+    };
+    let n_links = inputs.len();
+    let node_detail = match &args.plan {
+        Some(_) => "plan".to_string(),
+        None => LinkSpec::parse(&args.link, &scenario)
+            .context("--link")?
+            .id
+            .to_string(),
+    };
+    let node = create_node(
+        &names::node("skyclock-source", &run_id, &[&node_detail, party.name()])?,
+        SignalHandlingMode::HandleTerminationRequests,
+    )?;
+    let discards = DiscardCounter::default();
+    let truth_discards = DiscardCounter::default();
+    let deadline = Duration::from_millis(args.backpressure_deadline_ms);
+    let constellation = skyclock_sky::Constellation::new(&scenario);
+    let mut runs = Vec::with_capacity(n_links);
+    let mut scheduled = 0usize;
+    for input in inputs {
+        let LinkSpec { id: link_id, link } =
+            LinkSpec::parse(&input.spec, &scenario).context("--link")?;
+        let mut cfg = LinkConfig::from_sky(&scenario, &link, input.seed);
+        configure(&args, &link_id, &mut cfg)?;
+        let params = |start_s: f64, duration_s: f64| PlanParams {
+            start_s,
+            duration_s,
+            batch_ps: (args.batch_ms * 1e9).round() as u64,
+            offset_range_ps: args.offset_range_ms * 1e9,
+            interval_ps: (args.interval_ms * 1e9).round() as u64,
+        };
+        // The sync sessions in which the link is visible: the schedule (the plan's, or the
+        // command line's), then the sky model's visibility at each session's start (both
+        // parties compute the same list).
+        let schedule = match (&input.sessions_s, input.session_s) {
+            (Some(starts), Some(len)) => starts
+                .iter()
+                .map(|&start_s| Session {
+                    start_s,
+                    duration_s: len,
+                })
+                .collect(),
+            _ => sessions(
+                args.at_s,
+                args.duration_s,
+                args.session_s,
+                args.session_period_s,
+            )?,
+        };
+        scheduled += schedule.len();
+        let schedule: Vec<Session> = schedule
+            .into_iter()
+            .filter(|s| {
+                input.session_s.is_none()
+                    || skyclock_sky::link_state(&scenario, &constellation, &link, s.start_s).visible
+            })
+            .collect();
+        let plans = schedule
+            .iter()
+            .map(|s| Plan::new(&cfg, side, &params(s.start_s, s.duration_s)))
+            .collect::<Result<Vec<_>, _>>()?;
+        let emulator = Emulator::new(cfg.clone(), side)?;
+        for (s, plan) in schedule.iter().zip(&plans) {
+            emulator.check_start(s.start_s - plan.lead_ps as f64 * 1e-12)?;
+        }
+        let qos = PubSubQos::BATCH;
+        let mut streams = Vec::new();
+        for channel in [Channel::Local, Channel::Remote] {
+            let name = names::batch(&run_id, &link_id, party, channel)?;
+            let service = open_batch_service(&node, &name, &qos)?;
+            let publisher = batch_publisher(&service, &qos, deadline, &discards)?;
+            let notifier = open_wakeup_service(&node, &name, &EventQos::WAKEUP)?
+                .notifier_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("create notifier for {name}: {e:?}"))?;
+            streams.push(Stream {
+                channel,
+                service,
+                publisher,
+                notifier,
+                sequence: 0,
+                tags: 0,
+            });
+        }
+        let truth = if party == Party::B {
+            let name = names::truth(&run_id, &link_id)?;
+            let svc = open_message_service::<TruthMsg>(&node, &name, &PubSubQos::TRUTH)?;
+            Some(message_publisher(
+                &svc,
+                &PubSubQos::TRUTH,
+                deadline,
+                &truth_discards,
+            )?)
+        } else {
+            None
+        };
+        let truth_csv = match &args.truth_csv {
+            Some(p) if party == Party::B => {
+                let p = per_link_path(p, &link_id, n_links, "--truth-csv")?;
+                let mut w = BufWriter::new(
+                    File::create(&p).with_context(|| format!("create {}", p.display()))?,
+                );
+                writeln!(
+                    w,
+                    "b_time_ps,delta_ps,t_ab_ps,t_ba_ps,range_rate_mps,nonreciprocity_ps"
+                )?;
+                Some(w)
+            }
+            _ => None,
+        };
+        let log = match &args.publish_log {
+            Some(p) => {
+                let p = per_link_path(p, &link_id, n_links, "--publish-log")?;
+                let mut w = BufWriter::new(
+                    File::create(&p).with_context(|| format!("create {}", p.display()))?,
+                );
+                writeln!(
+                    w,
+                    "epoch,sequence,channel,count,first_ps,last_ps,end_ps,publish_time_ns,discards"
+                )?;
+                Some(w)
+            }
+            None => None,
+        };
+        runs.push(LinkRun {
+            link_id,
+            link,
+            cfg,
+            schedule,
+            plans,
+            emulator,
+            streams,
+            truth,
+            truth_csv,
+            log,
+        });
+    }
+    let sessions_run: usize = runs.iter().map(|r| r.plans.len()).sum();
+    if args.session_s.is_some() || args.plan.is_some() {
+        info!(
+            "{sessions_run} of {scheduled} scheduled sync sessions over {n_links} link(s) have \
+             their link in view"
+        );
+    }
+
+    // A new epoch on every start: the wall clock in ns, mixed with the pid so that two
+    // sources started in the same ns still differ.
+    let base_epoch = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+        ^ (u64::from(std::process::id()) << 48);
+    for r in &runs {
+        if let Some(plan) = r.plans.first() {
+            info!(
+                run = %run_id, link = %r.link_id, party = %party, epoch = base_epoch,
+                start_ps = plan.start_ps, end_ps = plan.end_ps, lead_ps = plan.lead_ps,
+                sessions = r.plans.len(),
+                "source ready: {}", r.link.name()
+            );
+        } else {
+            warn!(link = %r.link_id, "the link is in view in none of its sessions: nothing to emulate");
+        }
+    }
+
+    let n = args.expect_subscribers;
+    let waiting = |have| info!("waiting for {n} subscriber(s) per channel (have {have})");
+    let services = runs.iter().flat_map(|r| r.streams.iter().map(|s| &s.service));
+    if !wait_for_subscribers(&node, services, n, waiting) {
+        info!("stopped before the first batch");
+        return Ok(());
+    }
+    if args.expect_subscribers > 0
+        && node
+            .wait(Duration::from_millis(args.connect_grace_ms))
+            .is_err()
+    {
+        info!("stopped before the first batch");
+        return Ok(());
+    }
+    for s in runs.iter().flat_map(|r| &r.streams) {
+        s.publisher
+            .update_connections()
+            .map_err(|e| anyhow::anyhow!("update connections: {e:?}"))?;
+    }
+
+    // Every batch of every session of every link, in the order of its release at real speed
+    // (a session's offset from the run's start, then its plan's release of the batch's end):
+    // so several links interleave in sim time, as their photons would arrive, also at max speed.
+    let mut work: Vec<(Duration, usize, usize, u64, u64)> = Vec::new();
+    for (i, r) in runs.iter().enumerate() {
+        for (j, (session, plan)) in r.schedule.iter().zip(&r.plans).enumerate() {
+            let session_offset =
+                Duration::from_secs_f64((session.start_s - args.at_s).max(0.0));
+            for (start, end) in plan.batches() {
+                let release = session_offset + Duration::from_nanos(plan.release_ps(end) / 1000);
+                work.push((release, i, j, start, end));
+            }
+        }
+    }
+    work.sort_by_key(|w| (w.0, w.1, w.3));
+
+    let started = Instant::now();
+    let mut batch = Batch::default();
+    let mut batches = 0u64;
+    let mut stopped = false;
+    // One epoch over every session: a session is not a restart. The correlator skips the gap
+    // between sessions in the data and acquires the next one afresh.
+    let epoch = base_epoch;
+    for &(release, i, j, start, end) in &work {
+        let r = &mut runs[i];
+        r.emulator.batch_into(start, end, &mut batch)?;
+        let release = match args.speed {
+            Speed::Real => release,
+            Speed::Max => Duration::ZERO,
+        };
+        if !sleep_until(&node, started, release) {
+            stopped = true;
+            break;
+        }
+        for s in &mut r.streams {
+            let tags = match s.channel {
+                Channel::Local => &batch.local_ps,
+                Channel::Remote => &batch.remote_ps,
+            };
+            // Batches longer than the wire's largest slice go as several, each with its end.
+            for (chunk, chunk_end_ps) in split_span(tags, end, PubSubQos::BATCH.max_slice_len) {
+                let before = discards.get();
+                let header = BatchHeader {
+                    run_id,
+                    link_id: r.link_id,
+                    epoch,
+                    sequence: s.sequence,
+                    first_ps: chunk.first().copied().unwrap_or(0),
+                    last_ps: chunk.last().copied().unwrap_or(0),
+                    end_ps: chunk_end_ps,
+                    count: chunk.len() as u64,
+                    publish_time_ns: 0,
+                    party: party.code(),
+                    channel: s.channel.code(),
+                    reserved_0: [0; 6],
+                };
+                let publish_time_ns =
+                    publish_batch(&s.publisher, &s.notifier, header, chunk)?.publish_time_ns;
+                let lost = discards.get() - before;
+                if lost > 0 {
+                    warn!(
+                        link = %r.link_id, channel = %s.channel, sequence = s.sequence, lost,
+                        "a subscriber's buffer stayed full past the backpressure deadline; \
+                         batch discarded for it"
+                    );
+                    node.try_cleanup_dead_nodes();
+                }
+                if let Some(w) = &mut r.log {
+                    writeln!(
+                        w,
+                        "{epoch},{},{},{},{},{},{},{publish_time_ns},{lost}",
+                        s.sequence,
+                        s.channel,
+                        header.count,
+                        header.first_ps,
+                        header.last_ps,
+                        header.end_ps
+                    )?;
+                    // Flushed per batch: the log is the ground truth of loss, also after a
+                    // `kill -9`.
+                    w.flush()?;
+                }
+                s.sequence += 1;
+                s.tags += chunk.len() as u64;
+            }
+        }
+        batches += 1;
+        if let Some(p) = &r.truth {
+            for t in r.plans[j].truth_times(start, end) {
+                let tr = truth_at(&r.cfg, t);
+                let msg = TruthMsg {
+                    link_id: r.link_id,
+                    b_time_ps: t,
+                    delta_ps: tr.delta_ps,
+                    t_ab_ps: tr.t_ab_ps,
+                    t_ba_ps: tr.t_ba_ps,
+                    range_rate_mps: tr.range_rate_mps,
+                    nonreciprocity_ps: tr.nonreciprocity_ps,
+                };
+                p.send_copy(msg)
+                    .map_err(|e| anyhow::anyhow!("send truth: {e:?}"))?;
+                if let Some(w) = &mut r.truth_csv {
+                    writeln!(
+                        w,
+                        "{t},{},{},{},{},{}",
+                        tr.delta_ps,
+                        tr.t_ab_ps,
+                        tr.t_ba_ps,
+                        tr.range_rate_mps,
+                        tr.nonreciprocity_ps
+                    )?;
+                    w.flush()?;
+                }
+            }
+        }
+    }
+    let streams = || runs.iter().flat_map(|r| &r.streams);
+    let tags: u64 = streams().map(|s| s.tags).sum();
+    let published: u64 = streams().map(|s| s.sequence).sum();
+    info!(
+        stopped_by_signal = stopped,
+        links = n_links,
+        emulated_batches = batches,
+        published_batches = published,
+        tags,
+        discards = discards.get(),
+        truth_discards = truth_discards.get(),
+        elapsed_s = started.elapsed().as_secs_f64(),
+        "summary: {batches} spans, {published} batches, {tags} tags published, {} discarded for slow or dead subscribers",
+        discards.get()
+    );
+    Ok(())
+}
+
+/// The command line's changes to a link's configuration: channel delays from --delays, the
+/// injected one-way delays naming this link, B's clock offset and frequency, the pair rate.
+fn configure(args: &Args, link_id: &LinkId, cfg: &mut LinkConfig) -> Result<()> {
     if let Some(path) = &args.delays {
         // The instrument delays of this link's four channels, as real detectors add them
         // (docs/model.md section 8); every source of the link reads the same file.
@@ -187,7 +568,7 @@ fn run(args: Args) -> Result<()> {
     }
     for text in &args.inject_delays {
         let d = InjectedDelay::parse(text).context("--inject-delay")?;
-        if d.link == link_id {
+        if d.link == *link_id {
             let channel = match d.party {
                 Party::A => &mut cfg.a.remote,
                 Party::B => &mut cfg.b.remote,
@@ -208,265 +589,5 @@ fn run(args: Args) -> Result<()> {
         cfg.a.source_rate_hz = r;
         cfg.b.source_rate_hz = r;
     }
-    let params = |start_s: f64, duration_s: f64| PlanParams {
-        start_s,
-        duration_s,
-        batch_ps: (args.batch_ms * 1e9).round() as u64,
-        offset_range_ps: args.offset_range_ms * 1e9,
-        interval_ps: (args.interval_ms * 1e9).round() as u64,
-    };
-    // The sync sessions in which the link is visible: the schedule, then the sky model's
-    // visibility at each session's start (both parties compute the same list).
-    let constellation = skyclock_sky::Constellation::new(&scenario);
-    let schedule = sessions(
-        args.at_s,
-        args.duration_s,
-        args.session_s,
-        args.session_period_s,
-    )?;
-    let scheduled = schedule.len();
-    let schedule: Vec<Session> = schedule
-        .into_iter()
-        .filter(|s| {
-            args.session_s.is_none()
-                || skyclock_sky::link_state(&scenario, &constellation, &link, s.start_s).visible
-        })
-        .collect();
-    let plans = schedule
-        .iter()
-        .map(|s| Plan::new(&cfg, side, &params(s.start_s, s.duration_s)))
-        .collect::<Result<Vec<_>, _>>()?;
-    let mut emulator = Emulator::new(cfg.clone(), side)?;
-    for (s, plan) in schedule.iter().zip(&plans) {
-        emulator.check_start(s.start_s - plan.lead_ps as f64 * 1e-12)?;
-    }
-    if args.session_s.is_some() {
-        info!(
-            "{} of {scheduled} sync sessions of {} s every {} s have the link in view",
-            schedule.len(),
-            args.session_s.unwrap_or(0.0),
-            args.session_period_s
-        );
-    }
-
-    let node = create_node(
-        &names::node(
-            "skyclock-source",
-            &run_id,
-            &[&link_id.to_string(), party.name()],
-        )?,
-        SignalHandlingMode::HandleTerminationRequests,
-    )?;
-    let discards = DiscardCounter::default();
-    let deadline = Duration::from_millis(args.backpressure_deadline_ms);
-    let qos = PubSubQos::BATCH;
-    let mut streams = Vec::new();
-    for channel in [Channel::Local, Channel::Remote] {
-        let name = names::batch(&run_id, &link_id, party, channel)?;
-        let service = open_batch_service(&node, &name, &qos)?;
-        let publisher = batch_publisher(&service, &qos, deadline, &discards)?;
-        let notifier = open_wakeup_service(&node, &name, &EventQos::WAKEUP)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| anyhow::anyhow!("create notifier for {name}: {e:?}"))?;
-        streams.push(Stream {
-            channel,
-            service,
-            publisher,
-            notifier,
-            sequence: 0,
-            tags: 0,
-        });
-    }
-    let truth_discards = DiscardCounter::default();
-    let truth = if party == Party::B {
-        let name = names::truth(&run_id, &link_id)?;
-        let svc = open_message_service::<TruthMsg>(&node, &name, &PubSubQos::TRUTH)?;
-        Some(message_publisher(
-            &svc,
-            &PubSubQos::TRUTH,
-            deadline,
-            &truth_discards,
-        )?)
-    } else {
-        None
-    };
-    let mut truth_csv = match &args.truth_csv {
-        Some(p) if party == Party::B => {
-            let mut w =
-                BufWriter::new(File::create(p).with_context(|| format!("create {}", p.display()))?);
-            writeln!(
-                w,
-                "b_time_ps,delta_ps,t_ab_ps,t_ba_ps,range_rate_mps,nonreciprocity_ps"
-            )?;
-            Some(w)
-        }
-        _ => None,
-    };
-    let mut log = match &args.publish_log {
-        Some(p) => {
-            let mut w =
-                BufWriter::new(File::create(p).with_context(|| format!("create {}", p.display()))?);
-            writeln!(
-                w,
-                "epoch,sequence,channel,count,first_ps,last_ps,end_ps,publish_time_ns,discards"
-            )?;
-            Some(w)
-        }
-        None => None,
-    };
-    // A new epoch on every start: the wall clock in ns, mixed with the pid so that two
-    // sources started in the same ns still differ.
-    let base_epoch = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
-        ^ (u64::from(std::process::id()) << 48);
-    if let Some(plan) = plans.first() {
-        info!(
-            run = %run_id, link = %link_id, party = %party, epoch = base_epoch,
-            start_ps = plan.start_ps, end_ps = plan.end_ps, lead_ps = plan.lead_ps,
-            sessions = plans.len(),
-            "source ready: {}", link.name()
-        );
-    } else {
-        warn!("the link is in view in none of the {scheduled} sessions: nothing to emulate");
-    }
-
-    let n = args.expect_subscribers;
-    let waiting = |have| info!("waiting for {n} subscriber(s) per channel (have {have})");
-    if !wait_for_subscribers(&node, streams.iter().map(|s| &s.service), n, waiting) {
-        info!("stopped before the first batch");
-        return Ok(());
-    }
-    if args.expect_subscribers > 0
-        && node
-            .wait(Duration::from_millis(args.connect_grace_ms))
-            .is_err()
-    {
-        info!("stopped before the first batch");
-        return Ok(());
-    }
-    for s in &streams {
-        s.publisher
-            .update_connections()
-            .map_err(|e| anyhow::anyhow!("update connections: {e:?}"))?;
-    }
-
-    let started = Instant::now();
-    let mut batch = Batch::default();
-    let mut batches = 0u64;
-    let mut stopped = false;
-    // One epoch over every session: a session is not a restart. The correlator skips the gap
-    // between sessions in the data and acquires the next one afresh.
-    let epoch = base_epoch;
-    'sessions: for (session, plan) in schedule.iter().zip(&plans) {
-        // Real-time pacing from the run's start: the session's offset in sim time, then its plan.
-        let session_offset = Duration::from_secs_f64((session.start_s - args.at_s).max(0.0));
-        for (start, end) in plan.batches() {
-            emulator.batch_into(start, end, &mut batch)?;
-            let release = match args.speed {
-                Speed::Real => session_offset + Duration::from_nanos(plan.release_ps(end) / 1000),
-                Speed::Max => Duration::ZERO,
-            };
-            if !sleep_until(&node, started, release) {
-                stopped = true;
-                break 'sessions;
-            }
-            for s in &mut streams {
-                let tags = match s.channel {
-                    Channel::Local => &batch.local_ps,
-                    Channel::Remote => &batch.remote_ps,
-                };
-                // Batches longer than the wire's largest slice go as several, each with its end.
-                for (chunk, chunk_end_ps) in split_span(tags, end, PubSubQos::BATCH.max_slice_len) {
-                    let before = discards.get();
-                    let header = BatchHeader {
-                        run_id,
-                        link_id,
-                        epoch,
-                        sequence: s.sequence,
-                        first_ps: chunk.first().copied().unwrap_or(0),
-                        last_ps: chunk.last().copied().unwrap_or(0),
-                        end_ps: chunk_end_ps,
-                        count: chunk.len() as u64,
-                        publish_time_ns: 0,
-                        party: party.code(),
-                        channel: s.channel.code(),
-                        reserved_0: [0; 6],
-                    };
-                    let publish_time_ns =
-                        publish_batch(&s.publisher, &s.notifier, header, chunk)?.publish_time_ns;
-                    let lost = discards.get() - before;
-                    if lost > 0 {
-                        warn!(
-                            channel = %s.channel, sequence = s.sequence, lost,
-                            "a subscriber's buffer stayed full past the backpressure deadline; \
-                             batch discarded for it"
-                        );
-                        node.try_cleanup_dead_nodes();
-                    }
-                    if let Some(w) = &mut log {
-                        writeln!(
-                            w,
-                            "{epoch},{},{},{},{},{},{},{publish_time_ns},{lost}",
-                            s.sequence,
-                            s.channel,
-                            header.count,
-                            header.first_ps,
-                            header.last_ps,
-                            header.end_ps
-                        )?;
-                        // Flushed per batch: the log is the ground truth of loss, also after a
-                        // `kill -9`.
-                        w.flush()?;
-                    }
-                    s.sequence += 1;
-                    s.tags += chunk.len() as u64;
-                }
-            }
-            batches += 1;
-            if let Some(p) = &truth {
-                for t in plan.truth_times(start, end) {
-                    let tr = truth_at(&cfg, t);
-                    let msg = TruthMsg {
-                        link_id,
-                        b_time_ps: t,
-                        delta_ps: tr.delta_ps,
-                        t_ab_ps: tr.t_ab_ps,
-                        t_ba_ps: tr.t_ba_ps,
-                        range_rate_mps: tr.range_rate_mps,
-                        nonreciprocity_ps: tr.nonreciprocity_ps,
-                    };
-                    p.send_copy(msg)
-                        .map_err(|e| anyhow::anyhow!("send truth: {e:?}"))?;
-                    if let Some(w) = &mut truth_csv {
-                        writeln!(
-                            w,
-                            "{t},{},{},{},{},{}",
-                            tr.delta_ps,
-                            tr.t_ab_ps,
-                            tr.t_ba_ps,
-                            tr.range_rate_mps,
-                            tr.nonreciprocity_ps
-                        )?;
-                        w.flush()?;
-                    }
-                }
-            }
-        }
-    }
-    let tags: u64 = streams.iter().map(|s| s.tags).sum();
-    let published: u64 = streams.iter().map(|s| s.sequence).sum();
-    info!(
-        stopped_by_signal = stopped,
-        emulated_batches = batches,
-        published_batches = published,
-        tags,
-        discards = discards.get(),
-        truth_discards = truth_discards.get(),
-        elapsed_s = started.elapsed().as_secs_f64(),
-        "summary: {batches} spans, {published} batches, {tags} tags published, {} discarded for slow or dead subscribers",
-        discards.get()
-    );
     Ok(())
 }

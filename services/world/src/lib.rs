@@ -16,6 +16,7 @@
 #![deny(missing_docs)]
 
 pub mod plan;
+pub mod schedule;
 
 use std::path::Path;
 

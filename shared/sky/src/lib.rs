@@ -31,6 +31,7 @@ pub mod fom;
 pub mod geometry;
 pub mod inter_orbit;
 pub mod link;
+pub mod network;
 pub mod scenario;
 pub mod shadow;
 pub mod trace;

@@ -126,3 +126,37 @@ fn print_summary(sched: &PairSchedule, p: &ScheduleParams) {
         eprintln!("  {n} slot(s) unserved: {why}");
     }
 }
+
+/// A node's true clock, as the emulator realizes it: the scenario's clock spec of the node and
+/// the node's seed (a station by catalogue name or `LAT,LON`, a satellite by `M:K`).
+fn node_clock(scenario: &Scenario, node: &str) -> Result<skyclock_photons::Clock> {
+    let (spec, seed) = match skyclock_sky::SatId::parse(node) {
+        Ok(id) => (
+            scenario.clocks.satellite(id),
+            skyclock_photons::config::sat_node_seed(id),
+        ),
+        Err(_) => {
+            let st = Station::parse(node, scenario).with_context(|| format!("node {node:?}"))?;
+            (
+                scenario.clocks.station(&st.name),
+                skyclock_photons::config::station_node_seed(&st),
+            )
+        }
+    };
+    Ok(skyclock_photons::Clock::new(
+        skyclock_photons::ClockModel::from_spec(spec),
+        seed,
+    ))
+}
+
+/// The true offset `x_B - x_A` of two nodes' clocks at true time `t_s`, ps, from the clocks
+/// themselves: the reporting side's truth of a pair, right between sessions too (no link's
+/// truth exists there). Valid when no offset is injected on any clock (`--master-clock`).
+pub fn pair_clock_truth(
+    scenario: &Scenario,
+    a: &str,
+    b: &str,
+) -> Result<impl Fn(f64) -> f64> {
+    let (ca, cb) = (node_clock(scenario, a)?, node_clock(scenario, b)?);
+    Ok(move |t_s: f64| cb.correction_ps(t_s * 1e12) - ca.correction_ps(t_s * 1e12))
+}

@@ -83,9 +83,12 @@ struct RunArgs {
 
 #[derive(Debug, clap::Args)]
 struct SummaryArgs {
-    /// The correlator's JSON report (its --report).
-    #[arg(long)]
-    report: PathBuf,
+    /// The correlator's JSON report (its --report). Repeat it for several correlators, each
+    /// serving some of the run's links: their links are joined into one list, and each one's
+    /// latencies are printed (the joined JSON keeps the first's as `latency` and every one's
+    /// under `correlators`).
+    #[arg(long = "report", required = true)]
+    reports: Vec<PathBuf>,
     /// A link's truth CSV written by its B source (--truth-csv), as `LINK=PATH`; repeat.
     #[arg(long = "truth")]
     truths: Vec<String>,
@@ -107,6 +110,30 @@ struct SummaryArgs {
     /// link of the path needs its --truth).
     #[arg(long)]
     timescale_report: Option<PathBuf>,
+    /// With --timescale-report: judge the pair against the nodes' true clocks, evaluated from
+    /// this scenario's clock specs and the nodes' seeds as the emulator realizes them, instead
+    /// of along a path of links (whose truths exist only in their sessions). Valid only when no
+    /// clock offset was injected (`scripts/run --master-clock`). Also gives the sky model's
+    /// master-clock connected fraction of the pair over --sky-at-s, --sky-duration-s.
+    #[arg(long)]
+    clock_truth_scenario: Option<String>,
+    /// Start of the run, s of sim time, for the sky model's connected fraction.
+    #[arg(long, default_value_t = 0.0)]
+    sky_at_s: f64,
+    /// Length of the run, s, for the sky model's connected fraction.
+    #[arg(long, default_value_t = 86_400.0)]
+    sky_duration_s: f64,
+    /// The holdover of the sky model's connected fraction, min (centred window; the paper's
+    /// setting is 10).
+    #[arg(long, default_value_t = 10.0)]
+    sky_holdover_min: f64,
+    /// Where the sources' publish logs (`published-*.csv`) are: their counts give the run's
+    /// `tags_emulated`.
+    #[arg(long)]
+    publish_logs_dir: Option<PathBuf>,
+    /// The run's wall time so far, s, for the report's `wall_s`.
+    #[arg(long)]
+    wall_s: Option<f64>,
 }
 
 /// How many more times `cleanup` removes dead nodes while the run's resources are left.
@@ -475,10 +502,26 @@ fn truth_at(truth: &BTreeMap<u64, f64>, t: u64) -> Option<f64> {
 }
 
 fn summary(a: &SummaryArgs) -> Result<()> {
-    let text = std::fs::read_to_string(&a.report)
-        .with_context(|| format!("read {}", a.report.display()))?;
-    let mut report: Value =
-        serde_json::from_str(&text).with_context(|| format!("parse {}", a.report.display()))?;
+    let mut parts = Vec::new();
+    for path in &a.reports {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("read {}", path.display()))?;
+        let v: Value =
+            serde_json::from_str(&text).with_context(|| format!("parse {}", path.display()))?;
+        parts.push((path, v));
+    }
+    let mut report = parts[0].1.clone();
+    if parts.len() > 1 {
+        let mut all = Vec::new();
+        for (_, v) in &parts {
+            all.extend(v["links"].as_array().cloned().unwrap_or_default());
+        }
+        report["links"] = Value::Array(all);
+        report["correlators"] = parts
+            .iter()
+            .map(|(p, v)| json!({"report": p.display().to_string(), "latency": v["latency"]}))
+            .collect();
+    }
     let mut truths = BTreeMap::new();
     for t in &a.truths {
         let (link, path) = t
@@ -543,9 +586,13 @@ fn summary(a: &SummaryArgs) -> Result<()> {
             );
         }
     }
+    for (path, part) in &parts {
+    if parts.len() > 1 {
+        println!("correlator {}:", path.display());
+    }
     println!("latency (us)      p50        p90        p99      p99.9        max      count");
     for key in ["ipc_ns", "processing_ns", "end_to_end_ns"] {
-        let p = &report["latency"][key];
+        let p = &part["latency"][key];
         let us = |k: &str| {
             p[k].as_f64()
                 .map_or("-".to_owned(), |v| format!("{:.1}", v / 1e3))
@@ -561,15 +608,49 @@ fn summary(a: &SummaryArgs) -> Result<()> {
             p["count"]
         );
     }
+    }
     if let Some(dir) = &a.plot_dir {
         plot_errors(a, dir, &report, &truths)?;
     }
     if let Some(path) = &a.timescale_report {
-        let judged = judge_timescale(path, &truths, a.plot_dir.as_deref())?;
-        report
+        let clock_truth = match &a.clock_truth_scenario {
+            Some(name) => Some(skyclock_world::load_scenario(name)?),
+            None => None,
+        };
+        let judged = judge_timescale(path, &truths, a.plot_dir.as_deref(), clock_truth.as_ref())?;
+        let obj = report
             .as_object_mut()
-            .context("the report is not an object")?
-            .insert("timescale".into(), judged);
+            .context("the report is not an object")?;
+        let mut pairs = judged["pairs"].clone();
+        if let Some(scenario) = &clock_truth {
+            for p in pairs.as_array_mut().into_iter().flatten() {
+                let names: Vec<String> = p["pair"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .filter_map(|v| v.as_str().map(str::to_owned))
+                    .collect();
+                let day = link_plan::pair_day(scenario, &names, a.sky_at_s, a.sky_duration_s)?;
+                let sky = link_plan::sky_connected_fraction_pct(&day, a.sky_holdover_min * 60.0)?;
+                println!(
+                    "sky model, pair {} - {}: master-clock connected fraction {sky:.1} % at tau = {} min (live: {:.1} % sub-ns)",
+                    names[0], names[1], a.sky_holdover_min, p["subns_fraction_pct"].as_f64().unwrap_or(f64::NAN)
+                );
+                p["sky_model_connected_fraction_pct"] = json!(sky);
+            }
+        }
+        obj.insert("pairs".into(), pairs);
+        obj.insert("timescale".into(), judged);
+        let ts: Value = serde_json::from_str(&std::fs::read_to_string(path)?)?;
+        obj.insert("nodes".into(), ts["nodes"].clone());
+    }
+    if let Some(dir) = &a.publish_logs_dir {
+        let tags = count_published_tags(dir)?;
+        report["tags_emulated"] = json!(tags);
+        println!("tags emulated (the publish logs' counts): {tags}");
+    }
+    if let Some(w) = a.wall_s {
+        report["wall_s"] = json!(w);
     }
     if let Some(out) = &a.out {
         std::fs::write(out, serde_json::to_string_pretty(&report)? + "\n")
@@ -629,6 +710,7 @@ fn judge_timescale(
     path: &Path,
     truths: &BTreeMap<String, BTreeMap<u64, f64>>,
     plot_dir: Option<&Path>,
+    clock_truth: Option<&skyclock_sky::Scenario>,
 ) -> Result<Value> {
     let text = std::fs::read_to_string(path).with_context(|| format!("read {}", path.display()))?;
     let ts: Value =
@@ -663,6 +745,10 @@ fn judge_timescale(
     let csv = path.with_file_name("timescale-pair.csv");
     let text = std::fs::read_to_string(&csv).with_context(|| format!("read {}", csv.display()))?;
     let path_links = pair_truth_path(&links, truths, &a, &b);
+    let clocks = match clock_truth {
+        Some(s) => Some(link_plan::pair_clock_truth(s, &a, &b)?),
+        None => None,
+    };
     let (mut steps, mut subns, mut sigmas, mut err2, mut within, mut beyond5, mut judged) =
         (0usize, 0usize, Vec::new(), 0.0, 0usize, 0usize, 0usize);
     // The figure's points: every step, tied (locked) or not, with its truth.
@@ -703,7 +789,10 @@ fn judge_timescale(
         }
         sigmas.push(sigma);
         let t_ps = (t_s * 1e12).round() as u64;
-        let truth = path_links.as_ref().and_then(|p| {
+        let truth = if let Some(f) = &clocks {
+            Some(f(t_s))
+        } else {
+            path_links.as_ref().and_then(|p| {
             p.iter()
                 .map(|(l, sign)| {
                     truths
@@ -712,10 +801,14 @@ fn judge_timescale(
                         .map(|d| sign * d)
                 })
                 .sum::<Option<f64>>()
-        });
+            })
+        };
         if let Some(truth) = truth {
             *point_truths.last_mut().expect("pushed above") = truth;
             let z = (offset - truth) / sigma;
+            if std::env::var_os("SKYCLOCK_DEBUG_PAIR").is_some() && i % 100 == 0 {
+                eprintln!("{t_s} offset {offset:.1} truth {truth:.1} sigma {sigma:.1} z {z:.2}");
+            }
             err2 += (offset - truth).powi(2);
             within += usize::from(z.abs() <= 3.0);
             beyond5 += usize::from(z.abs() > 5.0);
@@ -740,12 +833,13 @@ fn judge_timescale(
         "time scale, pair {a} - {b}: {:.1} % of {steps} steps sub-ns, median sigma {median:.1} ps, RMS error {rms:.1} ps, {:.1} % within 3 sigma, {beyond5} beyond 5 sigma ({judged} steps judged{})",
         pct(subns, steps),
         pct(within, judged),
-        match &path_links {
-            Some(p) => format!(
+        match (&clocks, &path_links) {
+            (Some(_), _) => " against the nodes' true clocks".to_string(),
+            (None, Some(p)) => format!(
                 " against the truth along {}",
                 p.iter().map(|(l, _)| l.as_str()).collect::<Vec<_>>().join(", ")
             ),
-            None => ": no path of links with a truth joins them".into(),
+            (None, None) => ": no path of links with a truth joins them".into(),
         }
     );
     for f in &flagged {
@@ -787,6 +881,34 @@ fn judge_timescale(
     }))
 }
 
+/// The tags of every `published-*.csv` publish log in `dir`: the sum of their `count` column.
+fn count_published_tags(dir: &Path) -> Result<u64> {
+    let mut total = 0u64;
+    for entry in std::fs::read_dir(dir).with_context(|| format!("read {}", dir.display()))? {
+        let path = entry?.path();
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+        if !(name.starts_with("published-") && name.ends_with(".csv")) {
+            continue;
+        }
+        let text = std::fs::read_to_string(&path)?;
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+        let col = header
+            .iter()
+            .position(|h| *h == "count")
+            .with_context(|| format!("{}: no count column", path.display()))?;
+        for (i, line) in lines.enumerate() {
+            let n: u64 = line
+                .split(',')
+                .nth(col)
+                .and_then(|v| v.parse().ok())
+                .with_context(|| format!("{}:{}: count", path.display(), i + 2))?;
+            total += n;
+        }
+    }
+    Ok(total)
+}
+
 /// Writes the error figure of every link of `report` that has a truth into `dir`, and prints
 /// where each went with its share within 3 sigma. A link whose figure cannot be made is
 /// reported on stderr and skipped: the summary above stands without it.
@@ -799,8 +921,7 @@ fn plot_errors(
     std::fs::create_dir_all(dir).with_context(|| format!("create {}", dir.display()))?;
     let estimates_dir = match &a.estimates_dir {
         Some(d) => d.clone(),
-        None => a
-            .report
+        None => a.reports[0]
             .parent()
             .map_or_else(|| PathBuf::from("."), Path::to_path_buf),
     };

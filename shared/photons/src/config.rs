@@ -335,13 +335,13 @@ impl LinkConfig {
 
 /// The clock-noise seed of a ground station: clocks belong to nodes, so every link of the
 /// station sees the same clock. Keyed by the station's name.
-fn station_node_seed(station: &skyclock_sky::Station) -> u64 {
+pub fn station_node_seed(station: &skyclock_sky::Station) -> u64 {
     let words: Vec<u64> = station.name.bytes().map(u64::from).collect();
     crate::rng::key(&[&[0x57A7_u64][..], &words].concat())
 }
 
 /// The clock-noise seed of a satellite, keyed by its (orbit, index).
-fn sat_node_seed(id: skyclock_sky::SatId) -> u64 {
+pub fn sat_node_seed(id: skyclock_sky::SatId) -> u64 {
     crate::rng::key(&[0x5A7_u64, id.orbit as u64, id.index as u64])
 }
 

@@ -14,14 +14,21 @@ use skyclock_world::schedule::PlanFile;
 
 /// Arguments of `link-plan`.
 #[derive(Debug, clap::Args)]
-#[command(after_help = "Example:\n  skyclock-ctl link-plan --scenario master-clock --pair \"New York\" \
-    --pair Madrid --duration-s 3600 --out plan.toml")]
+#[command(
+    after_help = "Example:\n  skyclock-ctl link-plan --scenario master-clock --pair \"New York\" \
+    --pair Madrid --duration-s 3600 --out plan.toml"
+)]
 pub struct LinkPlanArgs {
     /// Built-in scenario name or TOML file.
     #[arg(long, default_value = "master-clock")]
     scenario: String,
     /// The two stations (catalogue names or `LAT,LON`), A then B.
-    #[arg(long = "pair", num_args = 1, allow_hyphen_values = true, required = true)]
+    #[arg(
+        long = "pair",
+        num_args = 1,
+        allow_hyphen_values = true,
+        required = true
+    )]
     pair: Vec<String>,
     /// Start of the plan, s of sim time.
     #[arg(long, default_value_t = 0.0)]
@@ -46,7 +53,12 @@ pub struct LinkPlanArgs {
 }
 
 /// The day analysis of a pair over `[at_s, at_s + duration_s]` on the scenario's grid step.
-pub fn pair_day(scenario: &Scenario, pair: &[String], at_s: f64, duration_s: f64) -> Result<DayAnalysis> {
+pub fn pair_day(
+    scenario: &Scenario,
+    pair: &[String],
+    at_s: f64,
+    duration_s: f64,
+) -> Result<DayAnalysis> {
     if pair.len() != 2 {
         bail!("give exactly two --pair stations (got {})", pair.len());
     }
@@ -64,7 +76,9 @@ pub fn pair_day(scenario: &Scenario, pair: &[String], at_s: f64, duration_s: f64
 /// centred holdover window of `tau_s` (model.md section 5; the paper's setting is 10 min), %.
 pub fn sky_connected_fraction_pct(day: &DayAnalysis, tau_s: f64) -> Result<f64> {
     let h = Holdover::new(tau_s, WindowKind::Centered)?;
-    let trace = day.pair_traces(h, Mode::MasterClock, &[(0, 1)], &()).remove(0);
+    let trace = day
+        .pair_traces(h, Mode::MasterClock, &[(0, 1)], &())
+        .remove(0);
     Ok(figures_of_merit(&trace, day.step_s)
         .connected_fraction_pct
         .unwrap_or(0.0))
@@ -152,11 +166,7 @@ fn node_clock(scenario: &Scenario, node: &str) -> Result<skyclock_photons::Clock
 /// The true offset `x_B - x_A` of two nodes' clocks at true time `t_s`, ps, from the clocks
 /// themselves: the reporting side's truth of a pair, right between sessions too (no link's
 /// truth exists there). Valid when no offset is injected on any clock (`--master-clock`).
-pub fn pair_clock_truth(
-    scenario: &Scenario,
-    a: &str,
-    b: &str,
-) -> Result<impl Fn(f64) -> f64> {
+pub fn pair_clock_truth(scenario: &Scenario, a: &str, b: &str) -> Result<impl Fn(f64) -> f64> {
     let (ca, cb) = (node_clock(scenario, a)?, node_clock(scenario, b)?);
     Ok(move |t_s: f64| cb.correction_ps(t_s * 1e12) - ca.correction_ps(t_s * 1e12))
 }

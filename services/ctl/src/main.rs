@@ -482,6 +482,7 @@ fn error_figure(
         interval_s: grid_interval_s(&rows),
         estimates: &estimates,
         truth_ps: &truth_ps,
+        sessions_s: &[],
     };
     let png = plot_dir.join(format!("error-{link}.png"));
     error_png(&png, &errs)?;
@@ -587,27 +588,27 @@ fn summary(a: &SummaryArgs) -> Result<()> {
         }
     }
     for (path, part) in &parts {
-    if parts.len() > 1 {
-        println!("correlator {}:", path.display());
-    }
-    println!("latency (us)      p50        p90        p99      p99.9        max      count");
-    for key in ["ipc_ns", "processing_ns", "end_to_end_ns"] {
-        let p = &part["latency"][key];
-        let us = |k: &str| {
-            p[k].as_f64()
-                .map_or("-".to_owned(), |v| format!("{:.1}", v / 1e3))
-        };
-        println!(
-            "{:<14} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10}",
-            key.trim_end_matches("_ns"),
-            us("p50_ns"),
-            us("p90_ns"),
-            us("p99_ns"),
-            us("p999_ns"),
-            us("max_ns"),
-            p["count"]
-        );
-    }
+        if parts.len() > 1 {
+            println!("correlator {}:", path.display());
+        }
+        println!("latency (us)      p50        p90        p99      p99.9        max      count");
+        for key in ["ipc_ns", "processing_ns", "end_to_end_ns"] {
+            let p = &part["latency"][key];
+            let us = |k: &str| {
+                p[k].as_f64()
+                    .map_or("-".to_owned(), |v| format!("{:.1}", v / 1e3))
+            };
+            println!(
+                "{:<14} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10}",
+                key.trim_end_matches("_ns"),
+                us("p50_ns"),
+                us("p90_ns"),
+                us("p99_ns"),
+                us("p999_ns"),
+                us("max_ns"),
+                p["count"]
+            );
+        }
     }
     if let Some(dir) = &a.plot_dir {
         plot_errors(a, dir, &report, &truths)?;
@@ -793,14 +794,14 @@ fn judge_timescale(
             Some(f(t_s))
         } else {
             path_links.as_ref().and_then(|p| {
-            p.iter()
-                .map(|(l, sign)| {
-                    truths
-                        .get(l)
-                        .and_then(|tr| truth_at(tr, t_ps))
-                        .map(|d| sign * d)
-                })
-                .sum::<Option<f64>>()
+                p.iter()
+                    .map(|(l, sign)| {
+                        truths
+                            .get(l)
+                            .and_then(|tr| truth_at(tr, t_ps))
+                            .map(|d| sign * d)
+                    })
+                    .sum::<Option<f64>>()
             })
         };
         if let Some(truth) = truth {
@@ -847,6 +848,7 @@ fn judge_timescale(
     }
     if let Some(dir) = plot_dir.filter(|_| !points.is_empty()) {
         let label = format!("time scale, {a} - {b}");
+        let sessions = plan_sessions(path);
         let interval_s = match &points[..] {
             [p, q, ..] => q.time_s - p.time_s,
             _ => 1.0,
@@ -859,6 +861,7 @@ fn judge_timescale(
             interval_s,
             estimates: &points,
             truth_ps: &point_truths,
+            sessions_s: &sessions,
         };
         let png = dir.join("timescale-pair-error.png");
         match error_png(&png, &errs) {
@@ -879,6 +882,25 @@ fn judge_timescale(
         }],
         "flagged_links": flagged,
     }))
+}
+
+/// The sync sessions of the link plan beside a time scale's report (`link-plan.toml`, as
+/// `scripts/run --master-clock` writes it), `(start, end)` in s, each once; none without one.
+fn plan_sessions(report: &Path) -> Vec<(f64, f64)> {
+    let Ok(text) = std::fs::read_to_string(report.with_file_name("link-plan.toml")) else {
+        return Vec::new();
+    };
+    let Ok(plan) = skyclock_world::schedule::PlanFile::parse(&text) else {
+        return Vec::new();
+    };
+    let mut starts: Vec<f64> = plan
+        .links
+        .iter()
+        .flat_map(|l| l.sessions_s.iter().copied())
+        .collect();
+    starts.sort_by(f64::total_cmp);
+    starts.dedup();
+    starts.iter().map(|&t| (t, t + plan.session_s)).collect()
 }
 
 /// The tags of every `published-*.csv` publish log in `dir`: the sum of their `count` column.

@@ -30,8 +30,8 @@ use skyclock_wire::simtime::{sim_time_in_range, sim_time_ps, SimTimeError};
 use skyclock_wire::{
     names, LinkId, LinkStateMsg, LinkStateQuery, LinkStateReply, QueryStatus, RunId,
 };
-use skyclock_world::LinkSpec;
 use skyclock_world::schedule::PlanFile;
+use skyclock_world::LinkSpec;
 use tracing::{info, warn};
 
 /// Pacing of the publication.

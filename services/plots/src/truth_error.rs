@@ -4,14 +4,15 @@
 //! - upper panel: each locked estimate's error against the truth, delta_est − delta_true, in ps,
 //!   inside its ±1 sigma and ±3 sigma bands;
 //! - lower panel: the error in sigmas, with the ±1 and ±3 lines;
-//! - both: the intervals that were searching, lost or failed, shaded;
+//! - both: the intervals that were searching, lost or failed, shaded, and the sync sessions
+//!   where given;
 //! - title: the share of locked estimates within 3 sigma.
 
 use std::path::Path;
 
 use crate::estimates::{state_shades, time_axis, Estimate, State};
 use crate::timeseries::{
-    message_png, write_png, BandPoint, Figure, Layer, Panel, Point, RGBColor, YScale,
+    message_png, write_png, BandPoint, Figure, Layer, Panel, Point, RGBColor, Shade, YScale,
 };
 use crate::PlotError;
 
@@ -45,7 +46,16 @@ pub struct Errors<'a> {
     pub estimates: &'a [Estimate],
     /// delta_true at each estimate's time, ps (NaN where unknown), parallel to `estimates`.
     pub truth_ps: &'a [f64],
+    /// Sync sessions to mark, `(start, end)` on the estimates' clock, s; shaded in both panels,
+    /// each at least [`SESSION_MIN_WIDTH`] of the time axis wide so that a day's 2 s sessions
+    /// show. Empty: none marked.
+    pub sessions_s: &'a [(f64, f64)],
 }
+
+/// The narrowest a marked session is drawn, as a share of the time axis.
+pub const SESSION_MIN_WIDTH: f64 = 0.002;
+/// Fill of the marked sessions.
+const SESSION: RGBColor = RGBColor(199, 233, 192);
 
 impl Errors<'_> {
     /// Each locked estimate with a known truth: (time since the origin in s, error in ps,
@@ -165,7 +175,31 @@ pub fn error_png(path: &Path, errs: &Errors) -> Result<(), PlotError> {
                 },
             ],
         },
-        shades: state_shades(errs.estimates, errs.origin_s, errs.interval_s),
+        shades: {
+            let mut shades = state_shades(errs.estimates, errs.origin_s, errs.interval_s);
+            if !errs.sessions_s.is_empty() {
+                let (lo, hi) = errors
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), e| {
+                        (a.min(e.0), b.max(e.0))
+                    });
+                let min = SESSION_MIN_WIDTH * (hi - lo).max(0.0);
+                shades.push(Shade {
+                    label: "sync sessions".to_owned(),
+                    color: SESSION,
+                    spans: errs
+                        .sessions_s
+                        .iter()
+                        .map(|&(a, b)| {
+                            let (a, b) = (a - errs.origin_s, b - errs.origin_s);
+                            let pad = ((min - (b - a)) / 2.0).max(0.0);
+                            (a - pad, b + pad)
+                        })
+                        .collect(),
+                });
+            }
+            shades
+        },
     };
     write_png(path, &fig)
 }
@@ -199,6 +233,7 @@ mod tests {
             interval_s: 0.1,
             estimates: &estimates,
             truth_ps: &truth,
+            sessions_s: &[],
         };
         assert_eq!(errs.errors().len(), 3);
         assert_eq!(errs.within(3.0), (2, 3));

@@ -191,7 +191,12 @@ struct LinkInput {
 
 /// A per-link file path: `{link}` in it is replaced by the link id. With several links the
 /// path must have it, or every link would write one file.
-fn per_link_path(path: &std::path::Path, link_id: &LinkId, links: usize, flag: &str) -> Result<PathBuf> {
+fn per_link_path(
+    path: &std::path::Path,
+    link_id: &LinkId,
+    links: usize,
+    flag: &str,
+) -> Result<PathBuf> {
     let text = path.display().to_string();
     if text.contains("{link}") {
         Ok(PathBuf::from(text.replace("{link}", &link_id.to_string())))
@@ -395,7 +400,9 @@ fn run(args: Args) -> Result<()> {
 
     let n = args.expect_subscribers;
     let waiting = |have| info!("waiting for {n} subscriber(s) per channel (have {have})");
-    let services = runs.iter().flat_map(|r| r.streams.iter().map(|s| &s.service));
+    let services = runs
+        .iter()
+        .flat_map(|r| r.streams.iter().map(|s| &s.service));
     if !wait_for_subscribers(&node, services, n, waiting) {
         info!("stopped before the first batch");
         return Ok(());
@@ -420,8 +427,7 @@ fn run(args: Args) -> Result<()> {
     let mut work: Vec<(Duration, usize, usize, u64, u64)> = Vec::new();
     for (i, r) in runs.iter().enumerate() {
         for (j, (session, plan)) in r.schedule.iter().zip(&r.plans).enumerate() {
-            let session_offset =
-                Duration::from_secs_f64((session.start_s - args.at_s).max(0.0));
+            let session_offset = Duration::from_secs_f64((session.start_s - args.at_s).max(0.0));
             for (start, end) in plan.batches() {
                 let release = session_offset + Duration::from_nanos(plan.release_ps(end) / 1000);
                 work.push((release, i, j, start, end));

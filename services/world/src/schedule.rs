@@ -52,7 +52,12 @@ pub fn link_id(link: &Link) -> String {
                 .map(|ch| if ch.is_ascii_alphanumeric() { ch } else { '-' })
                 .collect();
             slug.truncate(20);
-            format!("g-{}-{}-{}", slug.trim_end_matches('-'), sat.orbit, sat.index)
+            format!(
+                "g-{}-{}-{}",
+                slug.trim_end_matches('-'),
+                sat.orbit,
+                sat.index
+            )
         }
         Link::Sat { a, b } => format!("s-{}-{}-{}-{}", a.orbit, a.index, b.orbit, b.index),
     }
@@ -101,6 +106,11 @@ impl PlanFile {
             .with_context(|| format!("in plan file {}", path.display()))
     }
 
+    /// Parses a plan file's text, unchecked (see [`PlanFile::check`]).
+    pub fn parse(text: &str) -> Result<PlanFile> {
+        Ok(toml::from_str(text)?)
+    }
+
     /// The checks of [`PlanFile::read`].
     pub fn check(self, scenario: &Scenario) -> Result<PlanFile> {
         if !(self.session_s > 0.0 && self.session_s <= self.period_s) {
@@ -115,7 +125,7 @@ impl PlanFile {
         for l in &self.links {
             if l.sessions_s
                 .windows(2)
-                .any(|w| !(w[1] >= w[0] + self.session_s))
+                .any(|w| w[1].is_nan() || w[1] < w[0] + self.session_s)
             {
                 bail!("link {}: sessions_s must ascend without overlap", l.spec);
             }

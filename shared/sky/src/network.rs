@@ -263,7 +263,10 @@ fn sat_path(
         }
     }
     if prev[y.orbit] == usize::MAX {
-        return Err(format!("no inter-orbit edges join orbits {} and {}", x.orbit, y.orbit));
+        return Err(format!(
+            "no inter-orbit edges join orbits {} and {}",
+            x.orbit, y.orbit
+        ));
     }
     let mut orbits = vec![y.orbit];
     while *orbits.last().unwrap() != x.orbit {
@@ -289,7 +292,11 @@ fn sat_path(
             ));
         };
         worst = worst.max(v);
-        let (enter, leave) = if l.a.orbit == m { (l.a, l.b) } else { (l.b, l.a) };
+        let (enter, leave) = if l.a.orbit == m {
+            (l.a, l.b)
+        } else {
+            (l.b, l.a)
+        };
         out.extend(ring_path(day, here, enter)?);
         out.push(Link::between_sats(l.a, l.b));
         here = leave;
@@ -379,7 +386,9 @@ mod tests {
             assert_eq!(station.name, "New York");
             let mut end = *sat;
             for l in &links[1..links.len() - 1] {
-                let Link::Sat { a, b } = l else { panic!("{l:?}") };
+                let Link::Sat { a, b } = l else {
+                    panic!("{l:?}")
+                };
                 end = if *a == end {
                     *b
                 } else {

@@ -424,17 +424,30 @@ fn run(args: Args) -> Result<()> {
     // Every batch of every session of every link, in the order of its release at real speed
     // (a session's offset from the run's start, then its plan's release of the batch's end):
     // so several links interleave in sim time, as their photons would arrive, also at max speed.
-    let mut work: Vec<(Duration, usize, usize, u64, u64)> = Vec::new();
+    // With a plan, each session ends with an empty batch per channel whose end edge declares
+    // the channel complete up to the link's next session (or the run's end): the correlator
+    // then knows the session is over and frees the link's buffers until it runs again (a
+    // day's 170 links otherwise each hold their last session's tags).
+    let run_end_ps = ((args.at_s + args.duration_s) * 1e12) as u64;
+    let mut work: Vec<(Duration, usize, usize, u64, u64, Option<u64>)> = Vec::new();
     for (i, r) in runs.iter().enumerate() {
         for (j, (session, plan)) in r.schedule.iter().zip(&r.plans).enumerate() {
             let session_offset = Duration::from_secs_f64((session.start_s - args.at_s).max(0.0));
+            let mut last = None;
             for (start, end) in plan.batches() {
                 let release = session_offset + Duration::from_nanos(plan.release_ps(end) / 1000);
-                work.push((release, i, j, start, end));
+                work.push((release, i, j, start, end, None));
+                last = Some((release, end));
+            }
+            if let (Some((release, end)), true) = (last, args.plan.is_some()) {
+                let next = r.plans.get(j + 1).map_or(run_end_ps, |p| p.start_ps);
+                if next > end {
+                    work.push((release, i, j, end, end, Some(next)));
+                }
             }
         }
     }
-    work.sort_by_key(|w| (w.0, w.1, w.3));
+    work.sort_by_key(|w| (w.0, w.1, w.3, w.5.is_some()));
 
     let started = Instant::now();
     let mut batch = Batch::default();
@@ -443,9 +456,21 @@ fn run(args: Args) -> Result<()> {
     // One epoch over every session: a session is not a restart. The correlator skips the gap
     // between sessions in the data and acquires the next one afresh.
     let epoch = base_epoch;
-    for &(release, i, j, start, end) in &work {
+    let mut markers = 0u64;
+    for &(release, i, j, start, end, declared) in &work {
         let r = &mut runs[i];
-        r.emulator.batch_into(start, end, &mut batch)?;
+        let end = match declared {
+            Some(next) => {
+                batch.local_ps.clear();
+                batch.remote_ps.clear();
+                markers += 1;
+                next
+            }
+            None => {
+                r.emulator.batch_into(start, end, &mut batch)?;
+                end
+            }
+        };
         let release = match args.speed {
             Speed::Real => release,
             Speed::Max => Duration::ZERO,
@@ -506,6 +531,9 @@ fn run(args: Args) -> Result<()> {
                 s.tags += chunk.len() as u64;
             }
         }
+        if declared.is_some() {
+            continue;
+        }
         batches += 1;
         if let Some(p) = &r.truth {
             for t in r.plans[j].truth_times(start, end) {
@@ -542,6 +570,7 @@ fn run(args: Args) -> Result<()> {
     info!(
         stopped_by_signal = stopped,
         links = n_links,
+        session_end_markers = markers,
         emulated_batches = batches,
         published_batches = published,
         tags,

@@ -641,9 +641,8 @@ fn summary(a: &SummaryArgs) -> Result<()> {
             }
         }
         obj.insert("pairs".into(), pairs);
+        obj.insert("nodes".into(), judged["nodes"].clone());
         obj.insert("timescale".into(), judged);
-        let ts: Value = serde_json::from_str(&std::fs::read_to_string(path)?)?;
-        obj.insert("nodes".into(), ts["nodes"].clone());
     }
     if let Some(dir) = &a.publish_logs_dir {
         let tags = count_published_tags(dir)?;
@@ -737,7 +736,7 @@ fn judge_timescale(
         .collect();
     let Some(pair) = ts["pair"]["pair"].as_array() else {
         println!("time scale: no pair was requested (--pair A --pair B)");
-        return Ok(json!({"pairs": [], "flagged_links": flagged}));
+        return Ok(json!({"pairs": [], "flagged_links": flagged, "nodes": ts["nodes"]}));
     };
     let (a, b) = (
         pair[0].as_str().unwrap_or("?").to_owned(),
@@ -807,9 +806,6 @@ fn judge_timescale(
         if let Some(truth) = truth {
             *point_truths.last_mut().expect("pushed above") = truth;
             let z = (offset - truth) / sigma;
-            if std::env::var_os("SKYCLOCK_DEBUG_PAIR").is_some() && i % 100 == 0 {
-                eprintln!("{t_s} offset {offset:.1} truth {truth:.1} sigma {sigma:.1} z {z:.2}");
-            }
             err2 += (offset - truth).powi(2);
             within += usize::from(z.abs() <= 3.0);
             beyond5 += usize::from(z.abs() > 5.0);
@@ -881,6 +877,7 @@ fn judge_timescale(
             "judged_steps": judged,
         }],
         "flagged_links": flagged,
+        "nodes": ts["nodes"],
     }))
 }
 

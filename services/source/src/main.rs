@@ -189,6 +189,14 @@ struct LinkInput {
     session_s: Option<f64>,
 }
 
+/// Creates the CSV file `path` and writes its header line.
+fn csv_file(path: &std::path::Path, header: &str) -> Result<BufWriter<File>> {
+    let mut w =
+        BufWriter::new(File::create(path).with_context(|| format!("create {}", path.display()))?);
+    writeln!(w, "{header}")?;
+    Ok(w)
+}
+
 /// A per-link file path: `{link}` in it is replaced by the link id. With several links the
 /// path must have it, or every link would write one file.
 fn per_link_path(
@@ -331,31 +339,17 @@ fn run(args: Args) -> Result<()> {
             None
         };
         let truth_csv = match &args.truth_csv {
-            Some(p) if party == Party::B => {
-                let p = per_link_path(p, &link_id, n_links, "--truth-csv")?;
-                let mut w = BufWriter::new(
-                    File::create(&p).with_context(|| format!("create {}", p.display()))?,
-                );
-                writeln!(
-                    w,
-                    "b_time_ps,delta_ps,t_ab_ps,t_ba_ps,range_rate_mps,nonreciprocity_ps"
-                )?;
-                Some(w)
-            }
+            Some(p) if party == Party::B => Some(csv_file(
+                &per_link_path(p, &link_id, n_links, "--truth-csv")?,
+                "b_time_ps,delta_ps,t_ab_ps,t_ba_ps,range_rate_mps,nonreciprocity_ps",
+            )?),
             _ => None,
         };
         let log = match &args.publish_log {
-            Some(p) => {
-                let p = per_link_path(p, &link_id, n_links, "--publish-log")?;
-                let mut w = BufWriter::new(
-                    File::create(&p).with_context(|| format!("create {}", p.display()))?,
-                );
-                writeln!(
-                    w,
-                    "epoch,sequence,channel,count,first_ps,last_ps,end_ps,publish_time_ns,discards"
-                )?;
-                Some(w)
-            }
+            Some(p) => Some(csv_file(
+                &per_link_path(p, &link_id, n_links, "--publish-log")?,
+                "epoch,sequence,channel,count,first_ps,last_ps,end_ps,publish_time_ns,discards",
+            )?),
             None => None,
         };
         runs.push(LinkRun {

@@ -394,6 +394,13 @@ fn run(args: Args) -> Result<()> {
                 }
                 _ => {}
             }
+            for (id, reason) in &rep.outvoted {
+                warn!(link = %id, t_s, "link flagged and left out: {reason}");
+                if let Some(o) = served.iter_mut().find(|o| &o.id_text == id) {
+                    o.flagged = Some(reason.clone());
+                }
+                out.link_event(t_s, id, "flagged", reason)?;
+            }
         }
         if finishing && pending.is_empty() {
             break;

@@ -99,6 +99,20 @@ pub(crate) enum Verdict {
     Flag(String),
     /// Do not apply it; the link is (still) flagged.
     Excluded,
+    /// Its run of rejections would flag it, but more parallel links (same two nodes) are in
+    /// runs of the same sign than agree with the state: the state is what is off, and the
+    /// parallel links that agree with it are the outliers. Apply it once the state is freed.
+    Outvoted,
+}
+
+/// What the parallel links (the other admitted links between the same two nodes) say about
+/// the state while a link's run of rejections is judged.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub(crate) struct ParallelVote {
+    /// Parallel links in a run of rejections whose mean has the sign of this link's.
+    pub with_run: usize,
+    /// Parallel links whose estimates since this link's run began agreed with the state.
+    pub with_state: usize,
 }
 
 /// A link's running record.
@@ -111,6 +125,8 @@ pub(crate) struct LinkRecord {
     window: VecDeque<(f64, f64)>,
     /// The innovations of the current run of estimates beyond the gate, ps.
     run: Vec<f64>,
+    /// The time of the run's first estimate, s.
+    run_start_s: Option<f64>,
     passes: usize,
     pub flagged: Option<String>,
     /// The mean statistic of the window after the latest tested estimate.
@@ -132,6 +148,7 @@ impl LinkRecord {
             b,
             window: VecDeque::new(),
             run: Vec::new(),
+            run_start_s: None,
             passes: 0,
             flagged: None,
             stat: 0.0,
@@ -170,8 +187,39 @@ impl LinkRecord {
     fn clear(&mut self) {
         self.window.clear();
         self.stat = 0.0;
-        self.run.clear();
+        self.end_run();
         self.passes = 0;
+    }
+
+    fn end_run(&mut self) {
+        self.run.clear();
+        self.run_start_s = None;
+    }
+
+    /// The start of the current run of rejections, s, or `None` outside one.
+    pub fn run_start_s(&self) -> Option<f64> {
+        self.run_start_s
+    }
+
+    /// The mean innovation of the current run with `nu_ps` appended, ps.
+    pub fn run_mean_with(&self, nu_ps: f64) -> f64 {
+        (self.run.iter().sum::<f64>() + nu_ps) / (self.run.len() + 1) as f64
+    }
+
+    /// The mean innovation of the current run, ps, or `None` outside one.
+    pub fn run_mean_ps(&self) -> Option<f64> {
+        (!self.run.is_empty()).then(|| self.run.iter().sum::<f64>() / self.run.len() as f64)
+    }
+
+    /// Admitted, and every estimate since `t_s` agreed with the state (the latest is not
+    /// later than `t_s` only if there was none).
+    pub fn agrees_since(&self, t_s: f64) -> bool {
+        self.flagged.is_none() && self.run.is_empty() && self.last.is_some_and(|l| l.0 >= t_s)
+    }
+
+    /// Flags the link because its parallel links outvoted it (see [`Verdict::Outvoted`]).
+    pub fn flag_outvoted(&mut self, reason: String) {
+        self.flag(reason);
     }
 
     /// Judges one tested estimate with normalized innovation `z` and innovation `nu_ps`;
@@ -185,6 +233,7 @@ impl LinkRecord {
         p: &ConsistencyParams,
         innovation: Innovation,
         others_max_stat: f64,
+        vote: ParallelVote,
     ) -> Verdict {
         let Innovation {
             z,
@@ -215,10 +264,21 @@ impl LinkRecord {
             return Verdict::Excluded;
         }
         if !within {
+            if self.run.is_empty() {
+                self.run_start_s = self.last.map(|l| l.0);
+            }
             self.run.push(nu_ps);
             if self.run.len() >= p.rejections_to_flag {
                 let zr = run_z(&self.run);
                 let n = self.run.len();
+                if zr.abs() > p.flag_sigmas
+                    && vote.with_state >= 1
+                    && vote.with_run + 1 > vote.with_state
+                {
+                    self.end_run();
+                    self.applied += 1;
+                    return Verdict::Outvoted;
+                }
                 if zr.abs() > p.flag_sigmas {
                     let mean = self.run.iter().sum::<f64>() / n as f64;
                     let reason = format!(
@@ -231,14 +291,14 @@ impl LinkRecord {
                 }
                 // The estimates agree among themselves and with the state within its own
                 // uncertainty: the state is off, not the link. Apply.
-                self.run.clear();
+                self.end_run();
                 self.applied += 1;
                 return Verdict::Apply;
             }
             self.rejected += 1;
             return Verdict::Reject;
         }
-        self.run.clear();
+        self.end_run();
         self.push(p, z, nu_ps);
         if self.window.len() >= p.min_window
             && self.stat.abs() > p.mean_sigmas
@@ -261,7 +321,7 @@ impl LinkRecord {
     /// Flags the link. The window keeps running, so that while the link stays biased its
     /// statistic stays the largest and the links that its bias disturbed are not blamed.
     fn flag(&mut self, reason: String) -> Verdict {
-        self.run.clear();
+        self.end_run();
         self.passes = 0;
         self.flagged = Some(reason.clone());
         Verdict::Flag(reason)

@@ -5,7 +5,7 @@ use std::collections::{BTreeMap, HashMap};
 use nalgebra::DMatrix;
 
 use crate::closure::{cycle_basis, Edge};
-use crate::consistency::{ConsistencyParams, Innovation, LinkRecord, Verdict};
+use crate::consistency::{ConsistencyParams, Innovation, LinkRecord, ParallelVote, Verdict};
 use crate::noise::{ClockPrior, ProcessNoise};
 use crate::EnsembleError;
 
@@ -111,6 +111,10 @@ pub struct UpdateReport {
     pub innovation_ps: f64,
     /// Its predicted standard deviation `sqrt(S)`, ps (NaN when bridged).
     pub innovation_sigma_ps: f64,
+    /// Other links that this estimate's parallel links outvoted and that are flagged now:
+    /// (link, reason). Empty but for the rare estimate that settles such a vote
+    /// (docs/timescale.md, "Flagging").
+    pub outvoted: Vec<(String, String)>,
 }
 
 /// A link's state for reports.
@@ -594,6 +598,7 @@ impl Ensemble {
                 outcome: Outcome::Bridged,
                 innovation_ps: f64::NAN,
                 innovation_sigma_ps: f64::NAN,
+                outvoted: Vec::new(),
             });
         }
         let (ia, ib) = (STATES * a, STATES * b);
@@ -615,13 +620,40 @@ impl Ensemble {
             hph_ps2: hph,
             r_ps2: r,
         };
-        let verdict = self.links[li].judge(&self.params, innovation, others);
+        let (vote, agreeing) = self.parallel_vote(li, nu);
+        let verdict = self.links[li].judge(&self.params, innovation, others, vote);
+        let mut outvoted = Vec::new();
         let outcome = match verdict {
             Verdict::Apply => Outcome::Applied,
             Verdict::Readmit => Outcome::Readmitted,
             Verdict::Reject => Outcome::Rejected,
             Verdict::Flag(reason) => Outcome::Flagged(reason),
             Verdict::Excluded => Outcome::Excluded,
+            Verdict::Outvoted => {
+                let mean = self.links[li].run_mean_ps().unwrap_or(nu);
+                for &k in &agreeing {
+                    let reason = format!(
+                        "outvoted: {} parallel links agree among themselves {:+.0} ps from the \
+                         state that it agrees with",
+                        vote.with_run + 1,
+                        -mean * self.orientation(k, li)
+                    );
+                    self.links[k].flag_outvoted(reason.clone());
+                    outvoted.push((self.links[k].id.clone(), reason));
+                }
+                // The state followed the outvoted links: free the pair's phase difference by
+                // the disagreement (a covariance reset, as after a detected fault), so that the
+                // estimate below moves it to where the majority is.
+                self.inflate_phase_difference(a, b, mean * mean);
+                Outcome::Applied
+            }
+        };
+        let (u, s, nu) = if outvoted.is_empty() {
+            (u, s, nu)
+        } else {
+            let u = self.p_times_phase_difference(a, b);
+            let s = u[ib] - u[ia] + r;
+            (u, s, delta_ps - (self.x[ib] - self.x[ia]))
         };
         if matches!(outcome, Outcome::Applied | Outcome::Readmitted) {
             self.apply(&u, s, nu);
@@ -630,7 +662,57 @@ impl Ensemble {
             outcome,
             innovation_ps: nu,
             innovation_sigma_ps: s.sqrt(),
+            outvoted,
         })
+    }
+
+    /// +1 when links `k` and `l` run between the same nodes in the same direction, -1 when
+    /// reversed.
+    fn orientation(&self, k: usize, l: usize) -> f64 {
+        if self.links[k].a == self.links[l].a {
+            1.0
+        } else {
+            -1.0
+        }
+    }
+
+    /// The vote of link `li`'s parallel links (the other admitted links between its two nodes)
+    /// on its run of rejections, `nu_ps` its latest innovation; and the parallel links that
+    /// agree with the state.
+    fn parallel_vote(&self, li: usize, nu_ps: f64) -> (ParallelVote, Vec<usize>) {
+        let l = &self.links[li];
+        let since = l
+            .run_start_s()
+            .or(l.last.map(|e| e.0))
+            .unwrap_or(f64::NEG_INFINITY);
+        let sign = l.run_mean_with(nu_ps).signum();
+        let mut vote = ParallelVote::default();
+        let mut agreeing = Vec::new();
+        for (k, o) in self.links.iter().enumerate() {
+            let parallel = (o.a, o.b) == (l.a, l.b) || (o.a, o.b) == (l.b, l.a);
+            if k == li || !parallel || o.flagged.is_some() {
+                continue;
+            }
+            if let Some(m) = o.run_mean_ps() {
+                if (m * self.orientation(k, li)).signum() == sign {
+                    vote.with_run += 1;
+                }
+            } else if o.agrees_since(since) {
+                vote.with_state += 1;
+                agreeing.push(k);
+            }
+        }
+        (vote, agreeing)
+    }
+
+    /// Adds `var_ps2` to the variance of the phase difference of nodes `a` and `b` (to the
+    /// phase of whichever is not the gauge's reference).
+    fn inflate_phase_difference(&mut self, a: usize, b: usize, var_ps2: f64) {
+        self.materialize();
+        let node = if self.reference() == Some(b) { a } else { b };
+        let i = STATES * node;
+        self.p[(i, i)] += var_ps2;
+        self.regauge(self.nodes[node].comp);
     }
 
     /// `u = P(t) h` for `h = e_b - e_a` on the phases, from the covariance at the anchor:

@@ -291,3 +291,61 @@ fn switching_the_gauge_keeps_the_pairs() {
         }
     }
 }
+
+/// Three parallel links between two nodes, one of them 500 ps off from its first estimate
+/// (the asymmetric-delay attack): whichever order the links' estimates arrive in, the
+/// attacked link is flagged within its first estimates and the honest ones never, and the
+/// pair offset is the honest links' truth. When the attacked link's estimate comes first it
+/// bridges the nodes and the state follows it; the honest links' runs then outvote it.
+#[test]
+fn the_majority_of_parallel_links_decides_whatever_the_order_of_arrival() {
+    const SIGMA_PS: f64 = 30.0;
+    for (seed, attacked) in (0..6).zip([0usize, 1, 2, 0, 1, 2]) {
+        let mut rng = Normal::new(100 + seed);
+        let noise = wfm_rwfm(50.0, 1e-3);
+        let mut clocks: Vec<TrueClock> = (0..2)
+            .map(|_| TrueClock::draw(noise, PRIOR, &mut rng))
+            .collect();
+        let mut e =
+            Ensemble::new(Gauge::Reference("A".into()), ConsistencyParams::default()).unwrap();
+        for name in ["A", "B"] {
+            e.add_node(name, noise, PRIOR).unwrap();
+        }
+        let mut flagged = Vec::new();
+        let mut applied_attacked = 0;
+        for k in 1..=300 {
+            let t = k as f64;
+            for c in &mut clocks {
+                c.advance(1.0, &mut rng);
+            }
+            // The attacked link first, then the others: at k = 1 it bridges the nodes.
+            let order: Vec<usize> = std::iter::once(attacked)
+                .chain((0..3).filter(|&i| i != attacked))
+                .collect();
+            for i in order {
+                let id = ["p0", "p1", "p2"][i];
+                let bias = if i == attacked { -500.0 } else { 0.0 };
+                let delta = clocks[1].s[0] - clocks[0].s[0] + bias + SIGMA_PS * rng.draw();
+                let rep = e.update(id, "A", "B", t, delta, SIGMA_PS).unwrap();
+                if i == attacked && matches!(rep.outcome, Outcome::Applied | Outcome::Bridged) {
+                    applied_attacked += 1;
+                }
+                if let Outcome::Flagged(_) = rep.outcome {
+                    flagged.push(id.to_owned());
+                }
+                flagged.extend(rep.outvoted.iter().map(|(l, _)| l.clone()));
+            }
+            if k > 10 {
+                let p = e.pair("A", "B").unwrap();
+                let z = (p.offset_ps - (clocks[1].s[0] - clocks[0].s[0])) / p.sigma_ps;
+                assert!(z.abs() < 4.5, "seed {seed} t {t}: pair z {z}, {p:?}");
+            }
+        }
+        let id = ["p0", "p1", "p2"][attacked];
+        assert_eq!(flagged, vec![id.to_owned()], "seed {seed}");
+        assert!(applied_attacked <= 3, "seed {seed}: {applied_attacked}");
+        for l in e.links() {
+            assert_eq!(l.flagged.is_some(), l.link == id, "seed {seed}: {l:?}");
+        }
+    }
+}

@@ -22,6 +22,7 @@ use skyclock_pipeline::convert::{estimate_msg, STREAMS};
 use skyclock_pipeline::feed::LinkFeed;
 use skyclock_pipeline::fit::weighted_line;
 use skyclock_pipeline::latency::{Latencies, Latency};
+use skyclock_pipeline::lead::LeadGate;
 use skyclock_pipeline::sequence::Arrival;
 use skyclock_plots::estimates::{
     estimates_png, no_fit_png, ClockModel, Estimate, Estimates, State,
@@ -86,6 +87,14 @@ struct Args {
     /// Use the predicted range rate but not the predicted non-reciprocity (subtract 0).
     #[arg(long)]
     no_nonreciprocity_correction: bool,
+    /// Leave a party's batches waiting in shared memory while its data runs more than this
+    /// far ahead of the other party's, in their own clocks, s: its source then waits in its
+    /// backpressure instead of this process buffering the lead (at `--speed max` the faster
+    /// source runs ahead without limit: 2.2 GB at two hours of the master clock). The
+    /// sources' `--backpressure-deadline-ms` must outlast the wait, or they discard (with a
+    /// count). Must exceed party A's lead (0.21 s) and the offset range. Default: no limit.
+    #[arg(long)]
+    max_party_lead_s: Option<f64>,
     /// Spin on the subscribers instead of sleeping in a WaitSet: a core for lower latency.
     #[arg(long)]
     busy_poll: bool,
@@ -222,6 +231,13 @@ fn run(args: Args) -> Result<()> {
     let subs = RunSubscriptions::open(&node, &run_id, &link_ids, !args.busy_poll)?;
     // Batches received per port of `subs`.
     let mut received = vec![0u64; subs.ports.len()];
+    let mut gate = match args.max_party_lead_s {
+        Some(s) if !(s.is_finite() && s > 0.0) => {
+            anyhow::bail!("--max-party-lead-s {s}: must be a positive number of seconds")
+        }
+        Some(s) => Some(Gate::new(&subs, (s * 1e12).round() as u64)),
+        None => None,
+    };
 
     // The correlating thread: a single poll can take longer than the backpressure deadline
     // (an acquisition over its span), so receiving must not wait for it, or the sources would
@@ -255,7 +271,7 @@ fn run(args: Args) -> Result<()> {
     // calls at least every 100 ms (the WaitSet timeout); the sources wait longer than that
     // after seeing it (their --connect-grace-ms), so no early batch meets an unconnected,
     // full buffer, which iceoryx2 would skip uncounted.
-    receive_all(&subs, &mut received, &tx)?;
+    receive_all(&subs, &mut received, gate.as_mut(), &tx)?;
     info!(
         run = %run_id, links = ?args.links, busy_poll = args.busy_poll, use_aux = params.use_aux,
         "correlator ready"
@@ -281,7 +297,7 @@ fn run(args: Args) -> Result<()> {
         } else if !subs.wait(&node, &waitset, Duration::from_millis(100))? {
             break;
         }
-        let n = receive_all(&subs, &mut received, &tx)?;
+        let n = receive_all(&subs, &mut received, gate.as_mut(), &tx)?;
         if n == 0 && last_check.elapsed() >= Duration::from_millis(100) {
             last_check = Instant::now();
             // Frees the slots of dead sources (kill -9), so that their services can go.
@@ -295,6 +311,16 @@ fn run(args: Args) -> Result<()> {
         }
     }
     info!("stopping ({stop_reason}); finishing what was received");
+    if let Some(g) = &gate {
+        info!(
+            holds = g.holds,
+            max_party_lead_s = args.max_party_lead_s,
+            "lead gate: {} times a party's batches were left waiting because it ran more than \
+             {} s ahead of the other",
+            g.holds,
+            args.max_party_lead_s.unwrap_or(0.0)
+        );
+    }
     drop(tx);
     let (links, lat) = worker
         .join()
@@ -315,11 +341,34 @@ fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// Takes every link state and batch waiting and hands them to the correlating thread.
+/// The lead gate of `--max-party-lead-s` and the epoch each port saw last.
+struct Gate {
+    lead: LeadGate,
+    epochs: Vec<Option<u64>>,
+    /// Whether each port is held now.
+    held: Vec<bool>,
+    /// How many times a port's batches began to be left waiting.
+    holds: u64,
+}
+
+impl Gate {
+    fn new(subs: &RunSubscriptions, max_lead_ps: u64) -> Gate {
+        Gate {
+            lead: LeadGate::new(subs.link_ids.len(), max_lead_ps),
+            epochs: vec![None; subs.ports.len()],
+            held: vec![false; subs.ports.len()],
+            holds: 0,
+        }
+    }
+}
+
+/// Takes every link state and batch waiting and hands them to the correlating thread,
+/// leaving the batches of a party that runs ahead waiting when there is a `gate`.
 /// Returns how many samples it took.
 fn receive_all(
     subs: &RunSubscriptions,
     received: &mut [u64],
+    mut gate: Option<&mut Gate>,
     tx: &mpsc::SyncSender<Msg>,
 ) -> Result<usize> {
     let mut n = 0;
@@ -335,16 +384,35 @@ fn receive_all(
         n += 1;
         send(Msg::State(*s.payload()))?;
     }
-    for (s, count) in subs.ports.iter().zip(received.iter_mut()) {
-        while let Some(sample) = s.subscriber.receive().map_err(iox("receive batch"))? {
+    for (i, (s, count)) in subs.ports.iter().zip(received.iter_mut()).enumerate() {
+        loop {
+            if let Some(g) = gate.as_deref_mut() {
+                let held = g.lead.holds(s.link, s.party, s.channel);
+                g.holds += u64::from(held && !g.held[i]);
+                g.held[i] = held;
+                if held {
+                    break;
+                }
+            }
+            let Some(sample) = s.subscriber.receive().map_err(iox("receive batch"))? else {
+                break;
+            };
             let received_ns = monotonic_ns();
             n += 1;
             *count += 1;
+            let header = *sample.user_header();
+            if let Some(g) = gate.as_deref_mut() {
+                if g.epochs[i].is_some_and(|e| e != header.epoch) {
+                    g.lead.reset(s.link, s.party);
+                }
+                g.epochs[i] = Some(header.epoch);
+                g.lead.forwarded(s.link, s.party, s.channel, header.end_ps);
+            }
             send(Msg::Batch {
                 link: s.link,
                 party: s.party,
                 channel: s.channel,
-                header: *sample.user_header(),
+                header,
                 tags: sample.payload().to_vec(),
                 received_ns,
             })?;
@@ -455,6 +523,17 @@ fn correlate(
     }
     let mut out = Vec::new();
     for mut l in links {
+        if let Some(b) =
+            l.r.feed
+                .backlog()
+                .filter(|b| b.channels.iter().any(|c| c.tags > 0))
+        {
+            warn!(
+                link = %l.r.id, next_interval = b.next_interval, backlog = ?b.channels,
+                "{} tags received were never correlated: the data ended before their interval was complete (channels A local, A remote, B local, B remote)",
+                b.channels.iter().map(|c| c.tags).sum::<usize>()
+            );
+        }
         l.csv.flush()?;
         let interval_s = l.r.feed.params().interval_ps as f64 / 1e12;
         write_stability(out_dir, &l.r, interval_s)?;
@@ -633,15 +712,17 @@ fn print_summary<'a>(links: impl IntoIterator<Item = &'a LinkResult>, lat: &Late
             .last_locked
             .map(|m| format!("delta {:.1} ps +- {:.1} ps", m.delta_ps, m.sigma_ps))
             .unwrap_or_else(|| "no lock yet".to_owned());
+        let (held, room) = f.buffered_tags();
         info!(
-            link = %l.id,
-            "{} batches ({} tags), {} lost, {} resets; {} estimates, {} locked; {last}",
+            link = %l.id, buffered_tags = held, buffer_mb = room as f64 * 8e-6,
+            "{} batches ({} tags), {} lost, {} resets; {} estimates, {} locked; {last}; {held} tags buffered ({:.1} MB allocated)",
             f.batches_received(),
             f.tags_received(),
             f.batches_lost(),
             f.resets(),
             l.estimates,
-            l.locked
+            l.locked,
+            room as f64 * 8e-6
         );
         if l.states == 0 {
             warn!(

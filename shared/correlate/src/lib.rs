@@ -71,4 +71,4 @@ pub use error::{Channel, CorrelateError};
 pub use estimate::{
     ChannelDelays, Estimate, LinkSolution, PeakMeasure, Reason, Status, SPEED_OF_LIGHT_MPS,
 };
-pub use track::{AuxSample, Correlator, CorrelatorParams};
+pub use track::{AuxSample, Backlog, ChannelBacklog, Correlator, CorrelatorParams};

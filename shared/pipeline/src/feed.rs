@@ -25,7 +25,9 @@
 
 use std::collections::VecDeque;
 
-use skyclock_correlate::{AuxSample, CorrelateError, Correlator, CorrelatorParams, Estimate};
+use skyclock_correlate::{
+    AuxSample, Backlog, CorrelateError, Correlator, CorrelatorParams, Estimate,
+};
 use skyclock_wire::{Channel, Party};
 
 use crate::convert::{core_channel, stream_index};
@@ -211,6 +213,24 @@ impl LinkFeed {
     /// A batches dropped while waiting for the first B batch.
     pub fn dropped_pending(&self) -> u64 {
         self.dropped_pending
+    }
+
+    /// The correlator's backlog ([`Correlator::backlog`]), once there is one.
+    pub fn backlog(&self) -> Option<Backlog> {
+        self.corr.as_ref().map(|c| c.backlog())
+    }
+
+    /// Tags held: (in the correlator's buffers and the batches waiting for the grid, the
+    /// room allocated for them), in tags of 8 bytes.
+    pub fn buffered_tags(&self) -> (usize, usize) {
+        let pending: usize = self.pending.iter().map(|p| p.3.len()).sum();
+        let pending_cap: usize = self.pending.iter().map(|p| p.3.capacity()).sum();
+        self.corr.as_ref().map_or((pending, pending_cap), |c| {
+            (
+                c.buffered_tags() + pending,
+                c.buffer_capacity_tags() + pending_cap,
+            )
+        })
     }
 
     /// The grid origin of the current correlator, ps on B's clock, once a B batch fixed it.

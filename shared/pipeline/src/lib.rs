@@ -8,6 +8,8 @@
 //!   predicted link states go into a [`skyclock_correlate::Correlator`] on a grid that depends on
 //!   the stream contents only; a producer restart resets the link, which then re-acquires.
 //! - [`latency`]: the latency histograms, their percentile summaries and `.hgrm` text.
+//! - [`lead`]: flow control between a link's two parties in their own time, so that the faster
+//!   source waits instead of the correlator buffering its lead.
 //! - [`convert`]: estimates to wire messages.
 //! - [`stability`]: ADEV and TDEV of the estimates.
 //! - [`fit`]: the weighted offset-and-drift line through the estimates.
@@ -31,5 +33,6 @@ pub mod convert;
 pub mod feed;
 pub mod fit;
 pub mod latency;
+pub mod lead;
 pub mod sequence;
 pub mod stability;

@@ -83,7 +83,14 @@ pub enum YScale {
     Linear,
     /// Logarithmic if every value is positive and they span more than a decade, else linear.
     LogIfWide,
+    /// Linear over the central 99 % of the values (and every reference line): a few extreme
+    /// values (the wide band of a first holdover, say) run off the axis instead of flattening
+    /// everything else.
+    Central,
 }
+
+/// The share of a [`YScale::Central`] axis's values cut off at each end.
+const CENTRAL_TAIL: f64 = 0.005;
 
 /// A point with an optional symmetric error bar.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -300,6 +307,18 @@ fn y_axis(panel: &Panel) -> YAxis {
     if panel.y_scale == YScale::LogIfWide && lo > 0.0 && hi / lo > LOG_SPAN {
         return YAxis::Log(lo / LOG_PAD, hi * LOG_PAD);
     }
+    let (lo, hi) = if panel.y_scale == YScale::Central {
+        let mut v = values.clone();
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+        let lines = panel.layers.iter().filter_map(|l| match l {
+            Layer::HLine { y, .. } if y.is_finite() => Some(*y),
+            _ => None,
+        });
+        extent(lines.chain([at(CENTRAL_TAIL), at(1.0 - CENTRAL_TAIL)])).unwrap_or((lo, hi))
+    } else {
+        (lo, hi)
+    };
     let span = hi - lo;
     if span > 0.0 {
         YAxis::Linear(lo - Y_PAD * span, hi + Y_PAD * span)
@@ -441,14 +460,16 @@ where
     for layer in &panel.layers {
         if let Layer::Band { color, points, .. } = layer {
             for run in band_runs(points) {
+                // A band beyond the axis (YScale::Central) is drawn to its edge.
+                let c = |y: f64| y.clamp(y_lo, y_hi);
                 if let [only] = run[..] {
                     chart.draw_series(std::iter::once(PathElement::new(
-                        vec![(only.x, only.lo), (only.x, only.hi)],
+                        vec![(only.x, c(only.lo)), (only.x, c(only.hi))],
                         color.stroke_width(3),
                     )))?;
                 } else {
-                    let mut outline: Vec<(f64, f64)> = run.iter().map(|b| (b.x, b.hi)).collect();
-                    outline.extend(run.iter().rev().map(|b| (b.x, b.lo)));
+                    let mut outline: Vec<(f64, f64)> = run.iter().map(|b| (b.x, c(b.hi))).collect();
+                    outline.extend(run.iter().rev().map(|b| (b.x, c(b.lo))));
                     chart.draw_series(std::iter::once(Polygon::new(outline, color.filled())))?;
                 }
             }
@@ -481,7 +502,10 @@ where
     }
     for layer in &panel.layers {
         if let Layer::Points { color, points, .. } = layer {
-            let shown = points.iter().filter(|p| p.x.is_finite() && p.y.is_finite());
+            // Points beyond the axis (YScale::Central) are left out.
+            let shown = points
+                .iter()
+                .filter(|p| p.x.is_finite() && (y_lo..=y_hi).contains(&p.y));
             let (bars, plain): (Vec<&Point>, Vec<&Point>) =
                 shown.partition(|p| p.err > 0.0 && p.err.is_finite());
             chart.draw_series(bars.iter().map(|p| {
@@ -623,6 +647,26 @@ mod tests {
         let spans = merge_spans([5.0, 1.0, 0.0, f64::NAN, 2.0], 0.5);
         assert_eq!(spans, vec![(-0.5, 2.5), (4.5, 5.5)]);
         assert!(merge_spans([], 0.5).is_empty());
+    }
+
+    /// 999 values in 0..=9.98 and one of 1e6: a central axis spans the many (padded), a
+    /// linear one the extreme.
+    #[test]
+    fn a_central_y_axis_leaves_the_extreme_values_off() {
+        let mut pts: Vec<(f64, f64, f64)> = (0..999)
+            .map(|i| (i as f64, i as f64 / 100.0, 0.0))
+            .collect();
+        pts.push((999.0, 1e6, 0.0));
+        let YAxis::Linear(lo, hi) = y_axis(&panel(YScale::Central, &pts)) else {
+            panic!("linear");
+        };
+        // The 0.5 % and 99.5 % quantiles: 0.05 and 9.94, padded by 6 % of their span.
+        assert!((lo - (0.05 - 0.06 * 9.89)).abs() < 1e-9, "{lo}");
+        assert!((hi - (9.94 + 0.06 * 9.89)).abs() < 1e-9, "{hi}");
+        let YAxis::Linear(_, hi) = y_axis(&panel(YScale::Linear, &pts)) else {
+            panic!("linear");
+        };
+        assert!(hi > 1e6);
     }
 
     #[test]

@@ -133,8 +133,8 @@ pub fn error_png(path: &Path, errs: &Errors) -> Result<(), PlotError> {
         x_desc: time_axis(errs.origin_s),
         top: Panel {
             y_desc: format!("{} [ps]", errs.compared),
-            caption: None,
-            y_scale: YScale::Linear,
+            caption: Some("y axis: the central 99 % of the values".to_owned()),
+            y_scale: YScale::Central,
             layers: vec![
                 Layer::Band {
                     label: "±3σ".to_owned(),

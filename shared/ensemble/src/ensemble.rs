@@ -601,11 +601,8 @@ impl Ensemble {
                 outvoted: Vec::new(),
             });
         }
-        let (ia, ib) = (STATES * a, STATES * b);
-        let u = self.p_times_phase_difference(a, b);
-        let hph = u[ib] - u[ia];
+        let (u, hph, nu) = self.innovation(a, b, delta_ps);
         let s = hph + r;
-        let nu = delta_ps - (self.x[ib] - self.x[ia]);
         let z = nu / s.sqrt();
         let others = self
             .links
@@ -651,9 +648,8 @@ impl Ensemble {
         let (u, s, nu) = if outvoted.is_empty() {
             (u, s, nu)
         } else {
-            let u = self.p_times_phase_difference(a, b);
-            let s = u[ib] - u[ia] + r;
-            (u, s, delta_ps - (self.x[ib] - self.x[ia]))
+            let (u, hph, nu) = self.innovation(a, b, delta_ps);
+            (u, hph + r, nu)
         };
         if matches!(outcome, Outcome::Applied | Outcome::Readmitted) {
             self.apply(&u, s, nu);
@@ -664,6 +660,15 @@ impl Ensemble {
             innovation_sigma_ps: s.sqrt(),
             outvoted,
         })
+    }
+
+    /// An estimate `delta_ps` of `x_b - x_a` against the state: `u = P h`, the state's share
+    /// `h^T P h` of the innovation variance, and the innovation `nu`, ps.
+    fn innovation(&self, a: usize, b: usize, delta_ps: f64) -> (Vec<f64>, f64, f64) {
+        let (ia, ib) = (STATES * a, STATES * b);
+        let u = self.p_times_phase_difference(a, b);
+        let hph = u[ib] - u[ia];
+        (u, hph, delta_ps - (self.x[ib] - self.x[ia]))
     }
 
     /// +1 when links `k` and `l` run between the same nodes in the same direction, -1 when

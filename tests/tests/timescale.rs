@@ -36,17 +36,18 @@ struct TestLink {
 /// Runs the correlator, the time scale (with `pair`), the geometry and both sources of every
 /// link for 4 s of sim time, to the end; returns the run and its output directory.
 fn run_timescale(tag: &str, links: &[TestLink], pair: [&str; 2]) -> (Run, std::path::PathBuf) {
-    run_timescale_with(tag, links, pair, 4.0, &[])
+    run_timescale_with(tag, links, pair, 4.0, &[], &[])
 }
 
 /// [`run_timescale`] for `duration_s`, with `source_args` (flag, value pairs) set on every
-/// source.
+/// source and `geometry_args` on the geometry service.
 fn run_timescale_with(
     tag: &str,
     links: &[TestLink],
     pair: [&str; 2],
     duration_s: f64,
     source_args: &[&str],
+    geometry_args: &[&str],
 ) -> (Run, std::path::PathBuf) {
     let ids: Vec<&str> = links.iter().map(|l| l.id).collect();
     let mut run = Run::new(tag, &ids, DEADLINE);
@@ -87,6 +88,11 @@ fn run_timescale_with(
         ts.extend(["--link".into(), s.clone()]);
         geo.extend(["--link".into(), s.clone()]);
     }
+    // The correlator and the time scale.
+    set_arg(&mut geo, "--expect-subscribers", "2");
+    for pair in geometry_args.chunks(2) {
+        set_arg(&mut geo, pair[0], pair[1]);
+    }
     let t = run.spawn("timescale", "skyclock-timescale", &ts);
     let g = run.spawn("geometry", "skyclock-geometry", &geo);
     let mut sources = Vec::new();
@@ -122,6 +128,15 @@ fn run_timescale_with(
     run.wait_ok(t);
     run.wait_ok(g);
     (run, out)
+}
+
+/// Asserts a link's counts against the geometry service's plan in the time scale's report:
+/// sessions planned, locked and missed, unplanned estimates and those refused as not visible.
+fn assert_plan(link: &serde_json::Value, want: [u64; 5]) {
+    let plan = &link["sessions"];
+    let got = ["planned", "locked", "missed", "unplanned", "not_visible"]
+        .map(|k| plan[k].as_u64().unwrap_or(u64::MAX));
+    assert_eq!(got, want, "{link}");
 }
 
 /// Judges the pair's rows of `out` against `truth(t_ps)`: every tied step within 5 sigma,
@@ -189,7 +204,14 @@ fn two_cities_share_one_time_through_a_satellite_within_honest_sigmas() {
         assert!(l["locked"].as_u64().unwrap() >= 15, "{l}");
         assert_eq!(l["late_dropped"], 0, "{l}");
         assert!(l["flagged"].is_null(), "an honest link was flagged: {l}");
+        // Without a schedule the geometry service plans one session over the run per link,
+        // and predicts both links visible throughout.
+        assert_plan(l, [1, 1, 0, 0, 0]);
     }
+    assert!(
+        report["sessions"]["predicted_states"].as_u64().unwrap() >= 2 * 4,
+        "{report}"
+    );
     let (ny, mo) = (truth_of(&run, "tsny"), truth_of(&run, "tsmo"));
     // x_Mo - x_NY = (x_sat - x_NY) - (x_sat - x_Mo): the two links' deltas.
     judge_pair(&out, |t| truth_at(&ny, t) - truth_at(&mo, t), Some(1.8));
@@ -263,9 +285,12 @@ fn a_link_under_the_asymmetric_delay_attack_is_flagged_and_the_time_stays_true()
 }
 
 /// Sync sessions and holdover: New York and Montreal sync with 0:3 in sessions of 3 s every
-/// 6 s, each acquired afresh (one epoch: the correlator skips the gaps in the data). Between sessions the time scale
-/// propagates: the pair's sigma grows as the clocks' declared noise and the frequency's
-/// uncertainty dictate, and shrinks again at the next session, and the error stays within it.
+/// 6 s, each acquired afresh (one epoch: the correlator skips the gaps in the data). Between
+/// sessions the time scale propagates: the pair's sigma grows as the clocks' declared noise and
+/// the frequency's uncertainty dictate, and shrinks again at the next session, and the error
+/// stays within it. The geometry service plans one session more than the sources run (its run
+/// is 21 s, theirs 15 s): the time scale finds the three sessions served and the fourth
+/// missed, on each link.
 #[test]
 fn between_sync_sessions_the_time_scale_holds_over_honestly() {
     let links = [
@@ -297,7 +322,32 @@ fn between_sync_sessions_the_time_scale_holds_over_honestly() {
             "--rate-hz",
             "1e7",
         ],
+        &[
+            "--session-s",
+            "3",
+            "--session-period-s",
+            "6",
+            "--duration-s",
+            "21",
+        ],
     );
+    let report = read_json(&out.join("timescale.json"));
+    for l in report["links"].as_array().unwrap() {
+        assert_plan(l, [4, 3, 1, 0, 0]);
+    }
+    let events = read_csv(&out.join("timescale-links.csv"));
+    let missed: Vec<_> = events
+        .iter()
+        .filter(|e| e["event"] == "missed-session")
+        .map(|e| (e["link"].clone(), e["t_s"].parse::<f64>().unwrap()))
+        .collect();
+    assert_eq!(missed.len(), 2, "{events:?}");
+    for (_, t_s) in &missed {
+        assert!(
+            (t_s - 16096.0).abs() < 1e-6,
+            "the fourth session ends at 16 096 s: {missed:?}"
+        );
+    }
     // Three sessions on every stream, with nothing published between them, and every link
     // acquired in each (the correlator's estimates skip the gaps).
     for id in ["tshn", "tshm"] {

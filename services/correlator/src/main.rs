@@ -99,9 +99,14 @@ struct Args {
     #[arg(long)]
     busy_poll: bool,
     /// Directory of the per-link estimate CSVs (`estimates-<link>.csv`) and the latency
-    /// histograms (`latency-<name>.hgrm`).
+    /// histograms (`latency-<name>.hgrm`, or `latency-<name>-<instance>.hgrm`).
     #[arg(long, default_value = ".")]
     out_dir: PathBuf,
+    /// A name for this correlator when several share a run and an --out-dir (each serving
+    /// its own links): its latency histograms carry it, so that none overwrites another's.
+    /// Letters, digits, `-` and `_`.
+    #[arg(long)]
+    instance: Option<String>,
     /// JSON report written at exit (links, estimates, losses, latency percentiles).
     /// Default: none.
     #[arg(long)]
@@ -174,6 +179,9 @@ fn main() {
 
 fn run(args: Args) -> Result<()> {
     let run_id = RunId::new(&args.run_id).context("--run-id")?;
+    if let Some(i) = &args.instance {
+        skyclock_wire::validate_id("--instance", i)?;
+    }
     let params = CorrelatorParams {
         interval_ps: (args.interval_ms * 1e9).round() as u64,
         acquisition_intervals: args.acquisition_intervals,
@@ -331,7 +339,11 @@ fn run(args: Args) -> Result<()> {
         ("processing", &lat.processing),
         ("end_to_end", &lat.end_to_end),
     ] {
-        let p = args.out_dir.join(format!("latency-{name}.hgrm"));
+        let file = match &args.instance {
+            Some(i) => format!("latency-{name}-{i}.hgrm"),
+            None => format!("latency-{name}.hgrm"),
+        };
+        let p = args.out_dir.join(file);
         std::fs::write(&p, l.hgrm()).with_context(|| format!("write {}", p.display()))?;
     }
     if let Some(p) = &args.report {

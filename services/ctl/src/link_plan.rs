@@ -9,8 +9,9 @@ use anyhow::{bail, Context, Result};
 use skyclock_sky::network::{
     pair_schedule, PairSchedule, ScheduleParams, DEFAULT_MAX_CHAIN_T_BIN_S,
 };
+use skyclock_sky::SessionSchedule;
 use skyclock_sky::{figures_of_merit, DayAnalysis, Holdover, Mode, Scenario, Station, WindowKind};
-use skyclock_world::schedule::PlanFile;
+use skyclock_world::schedule::{run_schedule, PlanFile};
 
 /// Arguments of `link-plan`.
 #[derive(Debug, clap::Args)]
@@ -36,12 +37,13 @@ pub struct LinkPlanArgs {
     /// Length of the plan, s.
     #[arg(long, default_value_t = 86_400.0)]
     duration_s: f64,
-    /// Length of every sync session, s.
-    #[arg(long, default_value_t = 2.0)]
-    session_s: f64,
-    /// The slot: every needed link runs one session per slot, s.
-    #[arg(long, default_value_t = 600.0)]
-    session_period_s: f64,
+    /// Length of every sync session, s. Default: the scenario's `[sessions]`, or else 2 s.
+    #[arg(long)]
+    session_s: Option<f64>,
+    /// The slot: every needed link runs one session per slot, s. Default: the scenario's
+    /// `[sessions]` period, or else 600 s.
+    #[arg(long)]
+    session_period_s: Option<f64>,
     /// A slot is served only by a chain of links whose worst sky-model t_bin over the session
     /// is below this, ns (the sky model's sub-ns threshold is 1 ns, but the links of a chain
     /// seldom peak at once; the live pipeline measures what the chain achieves).
@@ -89,16 +91,18 @@ pub fn sky_connected_fraction_pct(day: &DayAnalysis, tau_s: f64) -> Result<f64> 
 pub fn link_plan(a: &LinkPlanArgs) -> Result<()> {
     let scenario = skyclock_world::load_scenario(&a.scenario)?;
     let day = pair_day(&scenario, &a.pair, a.at_s, a.duration_s)?;
+    let (session_s, period_s) = run_schedule(&scenario, a.session_s, a.session_period_s);
+    let session_s = session_s.unwrap_or(SessionSchedule::default().session_s);
     let p = ScheduleParams {
         start_s: a.at_s,
         duration_s: a.duration_s,
-        session_s: a.session_s,
-        period_s: a.session_period_s,
+        session_s,
+        period_s,
         max_t_bin_s: a.max_t_bin_ns * 1e-9,
     };
     let sched = pair_schedule(&day, 0, 1, &p)?;
     let pair = [a.pair[0].clone(), a.pair[1].clone()];
-    let plan = PlanFile::from_schedule(&a.scenario, pair, a.session_s, a.session_period_s, &sched);
+    let plan = PlanFile::from_schedule(&a.scenario, pair, session_s, period_s, &sched);
     std::fs::write(&a.out, plan.to_toml())
         .with_context(|| format!("cannot write {}", a.out.display()))?;
     print_summary(&sched, &p);

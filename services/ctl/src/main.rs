@@ -296,6 +296,7 @@ fn leftovers(a: &RunArgs) -> Result<Vec<String>> {
     let run = RunId::new(&a.run_id).context("--run-id")?;
     let mut all = vec![
         names::link_state(&run)?,
+        names::sessions(&run)?,
         names::link_state_query(&run)?,
         names::timescale(&run)?,
     ];
@@ -842,6 +843,13 @@ fn judge_timescale(
     for f in &flagged {
         println!("time scale flagged link {}: {}", f["link"], f["reason"]);
     }
+    let plan = &ts["sessions"];
+    if plan["planned"].as_u64().unwrap_or(0) > 0 {
+        println!(
+            "time scale against the geometry's plan: {} sync sessions planned, {} missed (no locked estimate), {} locked estimates outside every session, {} refused as predicted not visible",
+            plan["planned"], plan["missed"], plan["unplanned_estimates"], plan["refused_not_visible"]
+        );
+    }
     if let Some(dir) = plot_dir.filter(|_| !points.is_empty()) {
         let label = format!("time scale, {a} - {b}");
         let sessions = plan_sessions(path);
@@ -877,6 +885,7 @@ fn judge_timescale(
             "judged_steps": judged,
         }],
         "flagged_links": flagged,
+        "sessions": plan,
         "nodes": ts["nodes"],
     }))
 }

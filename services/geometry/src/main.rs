@@ -28,9 +28,12 @@ use skyclock_wire::ports::{
 use skyclock_wire::qos::{EventQos, PubSubQos, RequestResponseQos};
 use skyclock_wire::simtime::{sim_time_in_range, sim_time_ps, SimTimeError};
 use skyclock_wire::{
-    names, LinkId, LinkStateMsg, LinkStateQuery, LinkStateReply, QueryStatus, RunId,
+    names, LinkId, LinkStateMsg, LinkStateQuery, LinkStateReply, QueryStatus, RunId, SessionMsg,
 };
-use skyclock_world::schedule::PlanFile;
+use skyclock_world::plan::Session;
+use skyclock_world::schedule::{
+    link_sessions, run_schedule, session_state_steps, PlanFile, SessionSource,
+};
 use skyclock_world::LinkSpec;
 use tracing::{info, warn};
 
@@ -56,11 +59,22 @@ struct Args {
     /// A served link, `ID=A~B` (A a station or `M:K`, B `M:K`); repeat for more links.
     #[arg(long = "link", default_value = "ny-0-3=New York~0:3")]
     links: Vec<String>,
-    /// A link plan (`skyclock-ctl link-plan`): serve its links instead of --link, with states
-    /// only around their sync sessions (each session plus the lead and a step on each side),
-    /// so that a day of sessions costs only their states.
-    #[arg(long)]
+    /// A link plan (`skyclock-ctl link-plan`): serve its links and their sync sessions
+    /// instead of --link and --session-s.
+    #[arg(long, conflicts_with_all = ["links", "session_s"])]
     plan: Option<std::path::PathBuf>,
+    /// Length of each sync session, s, as the sources take it: each link's sessions are one
+    /// every --session-period-s from --at-s, those in which the link is visible at their
+    /// start. The session plan is published (`skyclock/<run>/sessions`) and states only
+    /// around the sessions (each session plus the lead and a step on each side), so that a
+    /// day of sessions costs only their states. Default: the scenario's `[sessions]`, or else
+    /// one session over the whole run.
+    #[arg(long)]
+    session_s: Option<f64>,
+    /// Period of the sync sessions, s. Default: the scenario's `[sessions]` period, or else
+    /// 600 s.
+    #[arg(long)]
+    session_period_s: Option<f64>,
     /// Sim time the run starts at, s after the scenario epoch.
     #[arg(long, default_value_t = 16_075.0)]
     at_s: f64,
@@ -186,6 +200,27 @@ fn state_msg(
     })
 }
 
+/// The session plan's messages, in order of their start: `(start_s, message)`.
+fn session_msgs(links: &[LinkSpec], sessions: &[Vec<Session>]) -> Result<Vec<(f64, SessionMsg)>> {
+    let mut out = Vec::new();
+    for (l, link_sessions) in links.iter().zip(sessions) {
+        for (k, s) in link_sessions.iter().enumerate() {
+            out.push((
+                s.start_s,
+                SessionMsg {
+                    link_id: l.id,
+                    start_ps: sim_time_ps(s.start_s)?,
+                    end_ps: sim_time_ps(s.start_s + s.duration_s)?,
+                    index: u32::try_from(k)?,
+                    count: u32::try_from(link_sessions.len())?,
+                },
+            ));
+        }
+    }
+    out.sort_by(|a, b| a.0.total_cmp(&b.0));
+    Ok(out)
+}
+
 fn run(args: Args) -> Result<()> {
     let run_id = RunId::new(&args.run_id).context("--run-id")?;
     let scenario = skyclock_world::load_scenario(&args.scenario)?;
@@ -201,16 +236,28 @@ fn run(args: Args) -> Result<()> {
     };
     let step = args.step_s.unwrap_or(scenario.time.step_s);
     anyhow::ensure!(step > 0.0 && step.is_finite(), "--step-s must be > 0");
-    // The steps to publish, each with the links it serves: every link at every step of the
-    // run, or a plan's sessions.
-    let every: Vec<usize> = (0..links.len()).collect();
-    let steps: Vec<(i64, Vec<usize>)> = match &plan {
-        Some(p) => p.state_steps(args.lead_s, step).into_iter().collect(),
-        None => skyclock_world::state_steps(args.at_s, args.duration_s, args.lead_s, step)
-            .map(|k| (k, every.clone()))
-            .collect(),
-    };
     anyhow::ensure!(args.duration_s > 0.0, "--duration-s must be > 0");
+    // Each link's sessions, as its sources compute them; the steps to publish, each with the
+    // links it serves (every step of the run without a schedule).
+    let (session_s, period_s) = run_schedule(&scenario, args.session_s, args.session_period_s);
+    let mut sessions: Vec<Vec<Session>> = Vec::with_capacity(links.len());
+    for (i, l) in links.iter().enumerate() {
+        let source = match &plan {
+            Some(p) => SessionSource::Plan {
+                starts_s: &p.links[i].sessions_s,
+                session_s: p.session_s,
+            },
+            None => SessionSource::Run {
+                start_s: args.at_s,
+                duration_s: args.duration_s,
+                session_s,
+                period_s,
+            },
+        };
+        sessions.push(link_sessions(&scenario, &constellation, &l.link, source)?.1);
+    }
+    let steps = session_state_steps(&sessions, args.lead_s, step);
+    let mut plan_msgs = session_msgs(&links, &sessions)?.into_iter().peekable();
 
     let node = create_node(
         &names::node("skyclock-geometry", &run_id, &[])?,
@@ -226,6 +273,9 @@ fn run(args: Args) -> Result<()> {
         .notifier_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("create notifier: {e:?}"))?;
+    let s_name = names::sessions(&run_id)?;
+    let s_service = open_message_service::<SessionMsg>(&node, &s_name, &PubSubQos::SESSION)?;
+    let s_publisher = message_publisher(&s_service, &PubSubQos::SESSION, deadline, &discards)?;
     let q_name = names::link_state_query(&run_id)?;
     let q_service = open_query_service(&node, &q_name, &RequestResponseQos::LINK_STATE_QUERY)?;
     let eph = Ephemeris {
@@ -248,7 +298,9 @@ fn run(args: Args) -> Result<()> {
     info!(
         run = %run_id,
         links = ?links.iter().map(|l| format!("{}={}", l.id, l.link.name())).collect::<Vec<_>>(),
-        step_s = step, lead_s = args.lead_s, "geometry ready (answering queries on {q_name})"
+        step_s = step, lead_s = args.lead_s,
+        sessions = sessions.iter().map(Vec::len).sum::<usize>(),
+        "geometry ready (answering queries on {q_name})"
     );
 
     let mut said = false;
@@ -264,6 +316,9 @@ fn run(args: Args) -> Result<()> {
     publisher
         .update_connections()
         .map_err(|e| anyhow::anyhow!("update connections: {e:?}"))?;
+    s_publisher
+        .update_connections()
+        .map_err(|e| anyhow::anyhow!("update connections: {e:?}"))?;
 
     if args.at_s - args.lead_s - step < 0.0 {
         info!(
@@ -273,6 +328,7 @@ fn run(args: Args) -> Result<()> {
     }
     let started = Instant::now();
     let mut sent = 0u64;
+    let mut planned = 0u64;
     let mut stopped = false;
     for (k, served) in steps {
         let t = k as f64 * step;
@@ -288,6 +344,13 @@ fn run(args: Args) -> Result<()> {
                 stopped = true;
                 break;
             }
+        }
+        // Each session goes out with its first state (a step before its start less the lead).
+        while let Some(m) = plan_msgs.next_if(|(start_s, _)| *start_s <= t + args.lead_s + step) {
+            s_publisher
+                .send_copy(m.1)
+                .map_err(|e| anyhow::anyhow!("send session: {e:?}"))?;
+            planned += 1;
         }
         for l in served.iter().map(|&i| &links[i]) {
             let st = link_state(&scenario, &constellation, &l.link, t);
@@ -325,9 +388,10 @@ fn run(args: Args) -> Result<()> {
     }
     info!(
         states = sent,
+        sessions = planned,
         discards = discards.get(),
         queries = eph.answered.get(),
-        "summary: {sent} link states published, {} discarded for slow or dead subscribers; {} queries answered",
+        "summary: {sent} link states and {planned} sync sessions published, {} discarded for slow or dead subscribers; {} queries answered",
         discards.get(),
         eph.answered.get()
     );

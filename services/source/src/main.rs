@@ -25,8 +25,8 @@ use skyclock_wire::ports::{
 };
 use skyclock_wire::qos::{EventQos, PubSubQos};
 use skyclock_wire::{names, split_span, BatchHeader, Channel, LinkId, Party, RunId, TruthMsg};
-use skyclock_world::plan::{sessions, Plan, PlanParams, Session};
-use skyclock_world::schedule::PlanFile;
+use skyclock_world::plan::{Plan, PlanParams, Session};
+use skyclock_world::schedule::{link_sessions, run_schedule, PlanFile, SessionSource};
 use skyclock_world::{InjectedDelay, LinkSpec};
 use tracing::{info, warn};
 
@@ -93,14 +93,14 @@ struct Args {
     /// length, one every --session-period-s from --at-s, and only those in which the two
     /// parties see each other (at the session's start). The correlator skips the gaps and
     /// acquires each session afresh; between sessions the nodes' clocks run free (holdover).
-    /// Default: one session over the whole run.
+    /// Default: the scenario's `[sessions]` schedule, or else one session over the whole run.
     #[arg(long)]
     session_s: Option<f64>,
     /// Period of the sync sessions, s (with --session-s). At --speed max sim time jumps over
     /// the gaps, so a day costs what its sessions cost; at --speed real the source sleeps
-    /// through them.
-    #[arg(long, default_value_t = 600.0)]
-    session_period_s: f64,
+    /// through them. Default: the scenario's `[sessions]` period, or else 600 s.
+    #[arg(long)]
+    session_period_s: Option<f64>,
     /// Batch length on this party's clock, ms; batches are cut at multiples of it. A batch
     /// longer than the wire's largest slice (65 536 tags) is split into several.
     #[arg(long, default_value_t = 10.0)]
@@ -223,6 +223,7 @@ fn run(args: Args) -> Result<()> {
     };
     let run_id = RunId::new(&args.run_id).context("--run-id")?;
     let scenario = skyclock_world::load_scenario(&args.scenario)?;
+    let (session_s, period_s) = run_schedule(&scenario, args.session_s, args.session_period_s);
     let inputs: Vec<LinkInput> = match &args.plan {
         Some(path) => {
             let plan = PlanFile::read(path, &scenario)?;
@@ -240,7 +241,7 @@ fn run(args: Args) -> Result<()> {
             spec: args.link.clone(),
             seed: args.seed,
             sessions_s: None,
-            session_s: args.session_s,
+            session_s,
         }],
     };
     let n_links = inputs.len();
@@ -274,31 +275,22 @@ fn run(args: Args) -> Result<()> {
             interval_ps: (args.interval_ms * 1e9).round() as u64,
         };
         // The sync sessions in which the link is visible: the schedule (the plan's, or the
-        // command line's), then the sky model's visibility at each session's start (both
-        // parties compute the same list).
-        let schedule = match (&input.sessions_s, input.session_s) {
-            (Some(starts), Some(len)) => starts
-                .iter()
-                .map(|&start_s| Session {
-                    start_s,
-                    duration_s: len,
-                })
-                .collect(),
-            _ => sessions(
-                args.at_s,
-                args.duration_s,
-                args.session_s,
-                args.session_period_s,
-            )?,
+        // command line's or the scenario's), then the sky model's visibility at each session's
+        // start (both parties and the geometry service compute the same list).
+        let source = match (&input.sessions_s, input.session_s) {
+            (Some(starts), Some(len)) => SessionSource::Plan {
+                starts_s: starts,
+                session_s: len,
+            },
+            _ => SessionSource::Run {
+                start_s: args.at_s,
+                duration_s: args.duration_s,
+                session_s: input.session_s,
+                period_s,
+            },
         };
-        scheduled += schedule.len();
-        let schedule: Vec<Session> = schedule
-            .into_iter()
-            .filter(|s| {
-                input.session_s.is_none()
-                    || skyclock_sky::link_state(&scenario, &constellation, &link, s.start_s).visible
-            })
-            .collect();
+        let (n, schedule) = link_sessions(&scenario, &constellation, &link, source)?;
+        scheduled += n;
         let plans = schedule
             .iter()
             .map(|s| Plan::new(&cfg, side, &params(s.start_s, s.duration_s)))
@@ -366,7 +358,8 @@ fn run(args: Args) -> Result<()> {
         });
     }
     let sessions_run: usize = runs.iter().map(|r| r.plans.len()).sum();
-    if args.session_s.is_some() || args.plan.is_some() {
+    let sessions_on = session_s.is_some() || args.plan.is_some();
+    if sessions_on {
         info!(
             "{sessions_run} of {scheduled} scheduled sync sessions over {n_links} link(s) have \
              their link in view"
@@ -418,7 +411,7 @@ fn run(args: Args) -> Result<()> {
     // Every batch of every session of every link, in the order of its release at real speed
     // (a session's offset from the run's start, then its plan's release of the batch's end):
     // so several links interleave in sim time, as their photons would arrive, also at max speed.
-    // With a plan, each session ends with an empty batch per channel whose end edge declares
+    // With sessions, each session ends with an empty batch per channel whose end edge declares
     // the channel complete up to the link's next session (or the run's end): the correlator
     // then knows the session is over and frees the link's buffers until it runs again (a
     // day's 170 links otherwise each hold their last session's tags).
@@ -433,7 +426,7 @@ fn run(args: Args) -> Result<()> {
                 work.push((release, i, j, start, end, None));
                 last = Some((release, end));
             }
-            if let (Some((release, end)), true) = (last, args.plan.is_some()) {
+            if let (Some((release, end)), true) = (last, sessions_on) {
                 let next = r.plans.get(j + 1).map_or(run_end_ps, |p| p.start_ps);
                 if next > end {
                     work.push((release, i, j, end, end, Some(next)));

@@ -9,8 +9,14 @@
 //! estimates disagree with the rest of the network are flagged, with a reason, and left out
 //! until they agree again.
 //!
+//! It also subscribes to the geometry service's predicted link states and session plan
+//! (`skyclock/<run>/link-state`, `skyclock/<run>/sessions`; [`SessionBook`]): an estimate of a
+//! link predicted not to see its other end is refused, and a planned session that ends
+//! without a locked estimate is reported as missed, counted per link.
+//!
 //! It never opens the truth, nor depends on the emulator or the sky model: what it knows of a
-//! node is its name and the type of its clock, as an operator knows them.
+//! node is its name and the type of its clock, as an operator knows them, and what it knows of
+//! a link is what the ground segment predicts.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -23,6 +29,7 @@ use clap::Parser;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use skyclock_clocks::ClockSpec;
+use skyclock_ensemble::sessions::{MissedSession, Predicted, SessionBook, SESSION_MARGIN_S};
 use skyclock_ensemble::{ClockPrior, ConsistencyParams, Ensemble, Gauge, Outcome, ProcessNoise};
 use skyclock_service::{iox, IdleWatch};
 use skyclock_wire::ports::{
@@ -30,7 +37,10 @@ use skyclock_wire::ports::{
     MessageService,
 };
 use skyclock_wire::qos::{PubSubQos, BACKPRESSURE_DEADLINE};
-use skyclock_wire::{names, LinkId, NodeName, RunId, SyncEstimateMsg, SyncStatus, TimescaleMsg};
+use skyclock_wire::{
+    names, LinkId, LinkStateMsg, NodeName, RunId, SessionMsg, SyncEstimateMsg, SyncStatus,
+    TimescaleMsg,
+};
 use tracing::{info, warn};
 
 /// Picoseconds per second.
@@ -82,6 +92,10 @@ struct Args {
     /// in time order. An estimate older than what the filter has applied is dropped, counted.
     #[arg(long, default_value_t = 2.0)]
     reorder_s: f64,
+    /// How far outside its planned session an estimate may lie and still belong to it, s
+    /// (estimates are stamped on B's clock, the plan in sim time).
+    #[arg(long, default_value_t = SESSION_MARGIN_S)]
+    session_margin_s: f64,
     /// Directory of `timescale-nodes.csv`, `timescale-pair.csv` and `timescale-links.csv`.
     #[arg(long)]
     out_dir: Option<PathBuf>,
@@ -112,6 +126,19 @@ struct ServedLink {
     newest_s: f64,
     outcomes: BTreeMap<&'static str, u64>,
     flagged: Option<String>,
+}
+
+/// Writes and logs the sessions that ended without a locked estimate.
+fn report_missed(missed: Vec<MissedSession>, out: &mut Outputs) -> Result<()> {
+    for m in missed {
+        let reason = format!(
+            "session {} ({:.3} to {:.3} s) ended without a locked estimate ({} estimates)",
+            m.index, m.start_s, m.end_s, m.estimates
+        );
+        warn!(link = %m.link, "missed sync session: {reason}");
+        out.link_event(m.end_s, &m.link, "missed-session", &reason)?;
+    }
+    Ok(())
 }
 
 /// A node name as the links give it: a satellite `M:K` is kept as written, a station's name
@@ -274,6 +301,24 @@ fn run(args: Args) -> Result<()> {
             flagged: None,
         });
     }
+    // The ground segment's predictions: link states and the session plan.
+    let ls_service = open_message_service::<LinkStateMsg>(
+        &node,
+        &names::link_state(&run_id)?,
+        &PubSubQos::LINK_STATE,
+    )?;
+    let states = message_subscriber(&ls_service, &PubSubQos::LINK_STATE)?;
+    let s_service =
+        open_message_service::<SessionMsg>(&node, &names::sessions(&run_id)?, &PubSubQos::SESSION)?;
+    let plan_sub = message_subscriber(&s_service, &PubSubQos::SESSION)?;
+    if !(args.session_margin_s.is_finite() && args.session_margin_s >= 0.0) {
+        bail!(
+            "--session-margin-s {} must be >= 0 s",
+            args.session_margin_s
+        );
+    }
+    let mut book = SessionBook::with_margin(args.session_margin_s);
+    let (mut states_seen, mut sessions_seen) = (0u64, 0u64);
     let discards = DiscardCounter::default();
     let out_service = open_message_service::<TimescaleMsg>(
         &node,
@@ -302,6 +347,26 @@ fn run(args: Args) -> Result<()> {
     let mut stopped = false;
     loop {
         let mut got = false;
+        // The predictions first: they come ahead of the estimates they judge.
+        while let Some(sample) = plan_sub.receive().map_err(iox("receive session"))? {
+            let m = *sample.payload();
+            if let Some(l) = served.iter().find(|l| l.id == m.link_id) {
+                sessions_seen += 1;
+                book.plan(
+                    &l.id_text,
+                    m.index,
+                    m.start_ps as f64 / PS_PER_S,
+                    m.end_ps as f64 / PS_PER_S,
+                );
+            }
+        }
+        while let Some(sample) = states.receive().map_err(iox("receive link state"))? {
+            let m = *sample.payload();
+            if let Some(l) = served.iter().find(|l| l.id == m.link_id) {
+                states_seen += 1;
+                book.predicted(&l.id_text, m.sim_time_ps as f64 / PS_PER_S, m.is_visible());
+            }
+        }
         for (i, l) in served.iter_mut().enumerate() {
             while let Some(sample) = l.subscriber.receive().map_err(iox("receive estimate"))? {
                 let m = *sample.payload();
@@ -316,11 +381,22 @@ fn run(args: Args) -> Result<()> {
                     && m.delta_ps.is_finite()
                     && m.sigma_ps.is_finite()
                     && m.sigma_ps > 0.0;
-                if locked {
+                let (_, predicted) = book.estimate(&l.id_text, t_s, locked);
+                if locked && predicted == Predicted::NotVisible {
+                    *l.outcomes.entry("not_visible").or_default() += 1;
+                    out.link_event(
+                        t_s,
+                        &l.id_text,
+                        "refused",
+                        "the geometry service predicts the link not visible",
+                    )?;
+                } else if locked {
                     l.locked += 1;
                     pending.push((t_s, i, m.delta_ps, m.sigma_ps));
                 }
             }
+            // A session is over once the link's own estimates have passed its end.
+            report_missed(book.close_before(Some(&l.id_text), l.newest_s), &mut out)?;
         }
         let idle = args.exit_when_idle
             && !got
@@ -403,7 +479,11 @@ fn run(args: Args) -> Result<()> {
             }
         }
         if finishing && pending.is_empty() {
+            report_missed(book.close_before(None, f64::INFINITY), &mut out)?;
             break;
+        }
+        if let Some(t) = ensemble.time_s() {
+            book.forget_states_before(t.min(newest - args.reorder_s));
         }
         if node.wait(Duration::from_millis(2)).is_err() {
             stopped = true;
@@ -418,6 +498,25 @@ fn run(args: Args) -> Result<()> {
         "summary: {steps} grid steps of {} s published; {late} estimates arrived after the filter had passed their time (dropped, counted)",
         args.step_s
     );
+    let counts: Vec<_> = served.iter().map(|l| book.counts(&l.id_text)).collect();
+    let total = |f: fn(&skyclock_ensemble::sessions::LinkSessions) -> u64| -> u64 {
+        counts.iter().map(f).sum()
+    };
+    let (planned, missed) = (total(|c| c.planned), total(|c| c.missed));
+    let (unplanned, not_visible) = (total(|c| c.unplanned), total(|c| c.not_visible));
+    info!(
+        states = states_seen,
+        sessions = sessions_seen,
+        missed,
+        unplanned,
+        not_visible,
+        "plan: {planned} sync sessions planned ({states_seen} predicted states received), {missed} missed (no locked estimate); {unplanned} locked estimates outside every planned session; {not_visible} refused as predicted not visible"
+    );
+    if planned == 0 {
+        info!(
+            "no session plan came from a geometry service: estimates were not judged against one"
+        );
+    }
     if let Some(path) = &args.report {
         let t = ensemble.time_s().unwrap_or(0.0);
         let links_json: Vec<_> = served
@@ -432,6 +531,7 @@ fn run(args: Args) -> Result<()> {
                     "late_dropped": l.late,
                     "outcomes": l.outcomes,
                     "flagged": l.flagged,
+                    "sessions": book.counts(&l.id_text),
                 })
             })
             .collect();
@@ -458,6 +558,13 @@ fn run(args: Args) -> Result<()> {
             "step_s": args.step_s,
             "late_dropped": late,
             "publish_discards": discards.get(),
+            "sessions": {
+                "planned": planned,
+                "missed": missed,
+                "unplanned_estimates": unplanned,
+                "refused_not_visible": not_visible,
+                "predicted_states": states_seen,
+            },
             "links": links_json,
             "nodes": offsets,
             "pair": pair_json,

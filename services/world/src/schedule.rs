@@ -8,9 +8,116 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use skyclock_sky::network::PairSchedule;
-use skyclock_sky::{Link, Scenario};
+use skyclock_sky::{link_state, Constellation, Link, Scenario, SessionSchedule};
 
+use crate::plan::{sessions, Session};
 use crate::LinkSpec;
+
+/// Where a link's sync sessions come from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SessionSource<'a> {
+    /// A plan file's session starts (s of sim time), each `session_s` long.
+    Plan {
+        /// Session starts, s.
+        starts_s: &'a [f64],
+        /// Length of every session, s.
+        session_s: f64,
+    },
+    /// A run from `start_s` for `duration_s` with the schedule of [`run_schedule`]: one
+    /// session over the whole run without `session_s` (see [`crate::plan::sessions`]).
+    Run {
+        /// Start of the run, s of sim time.
+        start_s: f64,
+        /// Duration of the run, s.
+        duration_s: f64,
+        /// Length of every session, s; `None` for one continuous session.
+        session_s: Option<f64>,
+        /// The session period, s.
+        period_s: f64,
+    },
+}
+
+/// The schedule of a run: the command line's `--session-s` and `--session-period-s` where
+/// given, else the scenario's `[sessions]`; `(session_s, period_s)`. Without either, no
+/// session length (one continuous session) and the default period.
+pub fn run_schedule(
+    scenario: &Scenario,
+    session_s: Option<f64>,
+    period_s: Option<f64>,
+) -> (Option<f64>, f64) {
+    let declared = scenario.sessions;
+    (
+        session_s.or(declared.map(|d| d.session_s)),
+        period_s
+            .or(declared.map(|d| d.period_s))
+            .unwrap_or(SessionSchedule::default().period_s),
+    )
+}
+
+/// The grid steps (multiples of `step_s`) at which the geometry service publishes link
+/// states, each with the indices of the links it serves (`sessions[i]` are link `i`'s): every
+/// step that [`crate::state_steps`] gives a session of the link, and no others, so that a day
+/// of sessions costs the states of its sessions.
+pub fn session_state_steps(
+    sessions: &[Vec<Session>],
+    lead_s: f64,
+    step_s: f64,
+) -> BTreeMap<i64, Vec<usize>> {
+    let mut out: BTreeMap<i64, Vec<usize>> = BTreeMap::new();
+    for (i, link) in sessions.iter().enumerate() {
+        for s in link {
+            for k in crate::state_steps(s.start_s, s.duration_s, lead_s, step_s) {
+                let v = out.entry(k).or_default();
+                if v.last() != Some(&i) {
+                    v.push(i);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// A link's sync sessions, as every world-side process computes them (the two sources of a
+/// link and the geometry service agree on them): the scheduled sessions, then only those in
+/// which the sky model sees the link at the session's start. One continuous session (no
+/// schedule) is kept whatever the visibility. Returns the count scheduled and the sessions.
+pub fn link_sessions(
+    scenario: &Scenario,
+    constellation: &Constellation,
+    link: &Link,
+    source: SessionSource<'_>,
+) -> Result<(usize, Vec<Session>)> {
+    let (scheduled, continuous) = match source {
+        SessionSource::Plan {
+            starts_s,
+            session_s,
+        } => (
+            starts_s
+                .iter()
+                .map(|&start_s| Session {
+                    start_s,
+                    duration_s: session_s,
+                })
+                .collect::<Vec<_>>(),
+            false,
+        ),
+        SessionSource::Run {
+            start_s,
+            duration_s,
+            session_s,
+            period_s,
+        } => (
+            sessions(start_s, duration_s, session_s, period_s)?,
+            session_s.is_none(),
+        ),
+    };
+    let n = scheduled.len();
+    let visible = scheduled
+        .into_iter()
+        .filter(|s| continuous || link_state(scenario, constellation, link, s.start_s).visible)
+        .collect();
+    Ok((n, visible))
+}
 
 /// One link of a plan file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -139,25 +246,6 @@ impl PlanFile {
         crate::parse_links(&specs, scenario)
     }
 
-    /// The grid steps (multiples of `step_s`) at which the geometry service publishes the
-    /// plan's link states, each with the indices of the links it serves: every step that
-    /// [`crate::state_steps`] gives a session of the link, and no others, so that a day of
-    /// sessions costs the states of its sessions.
-    pub fn state_steps(&self, lead_s: f64, step_s: f64) -> BTreeMap<i64, Vec<usize>> {
-        let mut out: BTreeMap<i64, Vec<usize>> = BTreeMap::new();
-        for (i, l) in self.links.iter().enumerate() {
-            for &t in &l.sessions_s {
-                for k in crate::state_steps(t, self.session_s, lead_s, step_s) {
-                    let v = out.entry(k).or_default();
-                    if v.last() != Some(&i) {
-                        v.push(i);
-                    }
-                }
-            }
-        }
-        out
-    }
-
     /// The file's text.
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a plan file serializes")
@@ -193,7 +281,20 @@ mod tests {
         let back = back.check(&s).unwrap();
         assert_eq!(back, plan);
         // The states cover each session and its lead, once per link and step.
-        let steps = back.state_steps(2.0, 1.0);
+        let sessions: Vec<Vec<Session>> = back
+            .links
+            .iter()
+            .map(|l| {
+                l.sessions_s
+                    .iter()
+                    .map(|&start_s| Session {
+                        start_s,
+                        duration_s: back.session_s,
+                    })
+                    .collect()
+            })
+            .collect();
+        let steps = session_state_steps(&sessions, 2.0, 1.0);
         for (i, l) in back.links.iter().enumerate() {
             for &t in &l.sessions_s {
                 for k in [(t as i64 - 3).max(0), t as i64 + 4] {
@@ -208,6 +309,46 @@ mod tests {
         for (spec, l) in specs.iter().zip(&sched.links) {
             assert_eq!(spec.link, l.link);
         }
+    }
+
+    /// A ground link's sessions every 600 s over a day are kept only where the sky model sees
+    /// the satellite at their start; a continuous run is kept whole; a plan's sessions are
+    /// filtered the same way.
+    #[test]
+    fn a_links_sessions_are_those_in_which_it_is_visible() {
+        let s = Scenario::builtin("master-clock").unwrap();
+        let c = Constellation::new(&s);
+        let spec = LinkSpec::parse("ny=New York~0:3", &s).unwrap();
+        let run = |session_s| SessionSource::Run {
+            start_s: 0.0,
+            duration_s: 86_400.0,
+            session_s,
+            period_s: 600.0,
+        };
+        let (n, kept) = link_sessions(&s, &c, &spec.link, run(Some(2.0))).unwrap();
+        assert_eq!(n, 144);
+        assert!(!kept.is_empty() && kept.len() < 144, "{}", kept.len());
+        for k in &kept {
+            assert!(link_state(&s, &c, &spec.link, k.start_s).visible);
+        }
+        let (n, whole) = link_sessions(&s, &c, &spec.link, run(None)).unwrap();
+        assert_eq!((n, whole.len(), whole[0].duration_s), (1, 1, 86_400.0));
+        let starts: Vec<f64> = (0..144).map(|k| k as f64 * 600.0).collect();
+        let plan = SessionSource::Plan {
+            starts_s: &starts,
+            session_s: 2.0,
+        };
+        assert_eq!(link_sessions(&s, &c, &spec.link, plan).unwrap().1, kept);
+        // The schedule: flags first, then the scenario's, then none.
+        assert_eq!(run_schedule(&s, None, None), (None, 600.0));
+        assert_eq!(run_schedule(&s, Some(3.0), Some(9.0)), (Some(3.0), 9.0));
+        let mut declared = s.clone();
+        declared.sessions = Some(SessionSchedule {
+            session_s: 4.0,
+            period_s: 60.0,
+        });
+        assert_eq!(run_schedule(&declared, None, None), (Some(4.0), 60.0));
+        assert_eq!(run_schedule(&declared, Some(1.0), None), (Some(1.0), 60.0));
     }
 
     #[test]

@@ -18,6 +18,9 @@
 //!   disagrees with the rest of the network and leave it out until it agrees again
 //!   ([`ConsistencyParams`], [`Ensemble::links`]); [`Ensemble::closures`] gives every loop's
 //!   closure residual.
+//! - **the plan** ([`sessions::SessionBook`]): each link's planned sync sessions and its
+//!   predicted visibility from the geometry service; estimates where the link cannot see its
+//!   other end are refused, and sessions that end without a lock are counted as missed.
 //!
 //! The formulas, in short (units ps, ps/s, ps/s^2; docs/timescale.md has them all, with
 //! sources):
@@ -40,6 +43,7 @@ mod closure;
 mod consistency;
 mod ensemble;
 mod noise;
+pub mod sessions;
 
 pub use closure::{cycle_basis, Edge};
 pub use consistency::ConsistencyParams;

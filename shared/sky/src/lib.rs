@@ -43,6 +43,6 @@ pub use error::{ScenarioError, SkyError};
 pub use fom::{figures_of_merit, Figures};
 pub use inter_orbit::InterOrbitReport;
 pub use link::{link_state, Link, LinkState};
-pub use scenario::{Scenario, REALISTIC_N_MIN};
+pub use scenario::{Scenario, SessionSchedule, REALISTIC_N_MIN};
 pub use trace::{DayAnalysis, Mode, Progress};
 pub use window::{Holdover, WindowKind};

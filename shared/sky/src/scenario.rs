@@ -35,6 +35,32 @@ pub struct Scenario {
     /// Every node's clock (model.md section 8): `ground` and `satellite` defaults and per-node
     /// overrides. Default: ideal clocks.
     pub clocks: Clocks,
+    /// The live pipeline's sync-session schedule (`[sessions]`): each link runs a session of
+    /// `session_s` every `period_s` while it is visible. Default: none declared, so that a
+    /// source runs one continuous session unless given `--session-s`, and `skyclock-ctl
+    /// link-plan` uses [`SessionSchedule::default`]. Command-line flags override it.
+    pub sessions: Option<SessionSchedule>,
+}
+
+/// A sync-session schedule (docs/model.md, "Sync sessions").
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SessionSchedule {
+    /// Length of every session, s. Default 2 (the master clock's plan, docs/timescale.md
+    /// section 10). Allowed 0.01 to 86 400.
+    pub session_s: f64,
+    /// The slot: one session per link every `period_s`, s. Default 600 (the paper's holdover
+    /// time tau = 10 min). Allowed session_s to 86 400.
+    pub period_s: f64,
+}
+
+impl Default for SessionSchedule {
+    fn default() -> Self {
+        SessionSchedule {
+            session_s: 2.0,
+            period_s: 600.0,
+        }
+    }
 }
 
 impl Default for Scenario {
@@ -51,6 +77,7 @@ impl Default for Scenario {
             link: LinkParams::default(),
             time: TimeGrid::default(),
             clocks: Clocks::default(),
+            sessions: None,
         }
     }
 }
@@ -490,6 +517,15 @@ impl Scenario {
         check("time.start_s", t.start_s, -1e9, 1e9)?;
         check("time.step_s", t.step_s, 1e-3, 3600.0)?;
         check("time.duration_s", t.duration_s, t.step_s, 3e7)?;
+        if let Some(sched) = &self.sessions {
+            check("sessions.session_s", sched.session_s, 0.01, 86_400.0)?;
+            check(
+                "sessions.period_s",
+                sched.period_s,
+                sched.session_s,
+                86_400.0,
+            )?;
+        }
         if t.steps() > 100_000_000 {
             return Err(ScenarioError::OutOfRange {
                 field: "time.duration_s".into(),
@@ -672,6 +708,26 @@ mod tests {
             .to_string();
         assert!(e.contains("hm1"), "{e}");
         assert!(Scenario::from_toml_str("[clocks]\nsatelite = \"csac\"").is_err());
+    }
+
+    #[test]
+    fn a_declared_session_schedule_is_read_and_checked() {
+        assert_eq!(Scenario::builtin("master-clock").unwrap().sessions, None);
+        let s = Scenario::from_toml_str("[sessions]\nsession_s = 3.0\n").unwrap();
+        assert_eq!(
+            s.sessions,
+            Some(SessionSchedule {
+                session_s: 3.0,
+                period_s: 600.0
+            })
+        );
+        let back = Scenario::from_toml_str(&s.to_toml_string()).unwrap();
+        assert_eq!(back.sessions, s.sessions);
+        let e = Scenario::from_toml_str("[sessions]\nsession_s = 5.0\nperiod_s = 4.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("sessions.period_s"), "{e}");
+        assert!(Scenario::from_toml_str("[sessions]\nlength_s = 5.0\n").is_err());
     }
 
     #[test]

@@ -141,6 +141,27 @@ impl LinkStateMsg {
     }
 }
 
+/// One sync session of a link, as the geometry service plans it: the link runs at photon
+/// level over `[start_ps, end_ps)` of sim time. Published on `skyclock/<run>/sessions`
+/// ([`crate::names::sessions`]) ahead of the session's first link state, so that a subscriber
+/// knows every session before its estimates come. A run without a schedule is one session
+/// per link over the whole run.
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("skyclock.SessionMsg.v1")]
+#[repr(C)]
+pub struct SessionMsg {
+    /// The link.
+    pub link_id: LinkId,
+    /// Start of the session, ps of sim time since the scenario epoch.
+    pub start_ps: u64,
+    /// End of the session, ps of sim time.
+    pub end_ps: u64,
+    /// The session's number among the link's planned sessions, from 0.
+    pub index: u32,
+    /// How many sessions the link has in the run (those in which it is visible).
+    pub count: u32,
+}
+
 code_enum!(
     /// The state of the correlator for one interval, as carried in
     /// [`SyncEstimateMsg::status`].
@@ -420,6 +441,7 @@ mod tests {
             32 + 2 * 8 + 11 * 8 + 8
         );
         assert_eq!(core::mem::size_of::<TruthMsg>(), 32 + 6 * 8);
+        assert_eq!(core::mem::size_of::<SessionMsg>(), 32 + 2 * 8 + 2 * 4);
         assert_eq!(core::mem::size_of::<TimescaleMsg>(), 8 + 2 * 32 + 3 * 8 + 8);
     }
 

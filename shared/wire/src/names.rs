@@ -56,6 +56,15 @@ pub fn link_state(run: &RunId) -> Result<String, NameError> {
     ))
 }
 
+/// The name of the sync-session service of a run ([`crate::SessionMsg`], all links on one
+/// service): `skyclock/<run>/sessions`.
+pub fn sessions(run: &RunId) -> Result<String, NameError> {
+    Ok(format!(
+        "{PREFIX}/{}/sessions",
+        id_str("run id", run.as_str())?
+    ))
+}
+
 /// The name of the geometry service's request-response service of a run, which answers
 /// [`crate::LinkStateQuery`]s (its wake-up event service has the same name):
 /// `skyclock/<run>/link-state-query`.

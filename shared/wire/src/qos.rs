@@ -14,7 +14,8 @@
 //! |---|---|---|---|
 //! | a batch stream ([`PubSubQos::BATCH`]) | 3 x (4 + 2) + 0 + 2 = 20 | 65 536 | 20 x 512 KiB = 10 MiB |
 //! | one link (4 batch streams) | | | 40 MiB |
-//! | link states ([`PubSubQos::LINK_STATE`], 128 B each) | 4 x (256 + 2) + 0 + 2 = 1 034 | | 129 KiB |
+//! | link states ([`PubSubQos::LINK_STATE`], 128 B each) | 6 x (256 + 2) + 0 + 2 = 1 550 | | 194 KiB |
+//! | sync sessions ([`PubSubQos::SESSION`], 56 B each) | 6 x (256 + 2) + 0 + 2 = 1 550 | | 85 KiB |
 //! | estimates of a link ([`PubSubQos::ESTIMATE`], 144 B each) | 4 x (64 + 2) + 0 + 2 = 266 | | 37 KiB |
 //! | truth of a link ([`PubSubQos::TRUTH`], 80 B each) | 2 x (64 + 2) + 0 + 2 = 134 | | 10 KiB |
 //!
@@ -56,9 +57,12 @@ pub const BATCH_MAX_SLICE_LEN: usize = 65_536;
 pub const LINK_STATE_SUBSCRIBER_BUFFER: usize = 256;
 /// Subscriber buffer of an estimate or truth service, in messages.
 pub const ESTIMATE_SUBSCRIBER_BUFFER: usize = 64;
-/// Subscribers of the link-state and estimate services: correlator or reporter, recorder,
-/// launch script summary, spare.
+/// Subscribers of the estimate services: correlator or reporter, recorder, launch script
+/// summary, spare.
 pub const SMALL_MAX_SUBSCRIBERS: usize = 4;
+/// Subscribers of the link-state and session services: two correlators (one per core), the
+/// time scale, the recorder, a test or `skyclock-ctl` client, spare.
+pub const LINK_STATE_MAX_SUBSCRIBERS: usize = 6;
 /// Subscribers of a truth service: the reporting side and a test. The correlator never opens
 /// it.
 pub const TRUTH_MAX_SUBSCRIBERS: usize = 2;
@@ -139,7 +143,7 @@ impl PubSubQos {
         subscriber_buffer: LINK_STATE_SUBSCRIBER_BUFFER,
         subscriber_max_borrowed: SMALL_SUBSCRIBER_MAX_BORROWED,
         max_publishers: SMALL_MAX_PUBLISHERS,
-        max_subscribers: SMALL_MAX_SUBSCRIBERS,
+        max_subscribers: LINK_STATE_MAX_SUBSCRIBERS,
         max_nodes: MAX_NODES,
         history: HISTORY,
         safe_overflow: false,
@@ -147,9 +151,14 @@ impl PubSubQos {
         max_slice_len: 1,
     };
 
+    /// The sync-session service: the geometry service's session plan
+    /// ([`crate::SessionMsg`]), sized as the link states it comes with.
+    pub const SESSION: PubSubQos = PubSubQos::LINK_STATE;
+
     /// A sync-estimate service.
     pub const ESTIMATE: PubSubQos = PubSubQos {
         subscriber_buffer: ESTIMATE_SUBSCRIBER_BUFFER,
+        max_subscribers: SMALL_MAX_SUBSCRIBERS,
         ..PubSubQos::LINK_STATE
     };
 
@@ -263,7 +272,7 @@ mod tests {
     fn footprints_match_the_documented_table() {
         assert_eq!(PubSubQos::BATCH.samples_per_publisher(), 20);
         assert_eq!(PubSubQos::BATCH.publisher_payload_bytes(8), 10 << 20);
-        assert_eq!(PubSubQos::LINK_STATE.samples_per_publisher(), 1034);
+        assert_eq!(PubSubQos::LINK_STATE.samples_per_publisher(), 1550);
         assert_eq!(PubSubQos::ESTIMATE.samples_per_publisher(), 266);
         assert_eq!(PubSubQos::TRUTH.samples_per_publisher(), 134);
         assert_eq!(

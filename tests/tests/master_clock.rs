@@ -3,7 +3,8 @@
 //! ground links and eight between satellites); both parties of every link are emulated from
 //! photons with the scenario's true clocks; two correlators estimate every link and the time
 //! scale ties the two cities. Judged by the truth, which only the reporting side reads: each
-//! link's estimates against its B source's truth, the pair against the two cities' true clocks.
+//! link's estimates against its B source's truth, the pair against the two cities' true clocks,
+//! with the honesty goal (99 % of the steps within 3 sigma, none beyond 5).
 
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -148,23 +149,21 @@ fn an_hour_of_the_master_clock_ties_new_york_and_madrid_through_the_constellatio
     assert!(pair["median_sigma_ps"].as_f64().unwrap() < 300.0, "{pair}");
     let sky = pair["sky_model_connected_fraction_pct"].as_f64().unwrap();
     assert!((90.0..=100.0).contains(&sky), "{pair}");
-    std::fs::remove_dir_all(&dir).ok();
-}
-
-/// The honesty goal for the pair: at least 99 % of the steps within 3 sigma and none
-/// beyond 5. Not met yet: the pair's error grows by about one sigma per slot (docs/timescale.md
-/// section 10), so this test is ignored until the time scale is fixed; run it with
-/// `cargo test -p skyclock-tests --test master_clock -- --ignored`.
-#[test]
-#[ignore = "the pair's sigma is not honest yet over an hour (docs/timescale.md section 10)"]
-fn the_pairs_sigma_is_honest_over_an_hour() {
-    let dir = run_master_clock("mc-honest");
-    let report = read_json(&dir.join("report.json"));
-    let pair = &report["pairs"][0];
+    // The honesty goal for the pair: at least 99 % of the steps within 3 sigma of the
+    // cities' true clocks, none beyond 5.
     assert!(
         pair["within_3sigma_pct"].as_f64().unwrap() >= 99.0,
         "{pair}"
     );
     assert_eq!(pair["beyond_5sigma"], 0, "{pair}");
+    // The time scale knew the plan: every session of the plan file (read here on its own)
+    // came from the geometry service, and every one of them locked.
+    let text = std::fs::read_to_string(out.join("link-plan.toml")).unwrap();
+    let plan = skyclock_world::schedule::PlanFile::parse(&text).unwrap();
+    let sessions: usize = plan.links.iter().map(|l| l.sessions_s.len()).sum();
+    let judged = &report["timescale"]["sessions"];
+    assert_eq!(judged["planned"], sessions, "{judged}");
+    assert_eq!(judged["missed"], 0, "{judged}");
+    assert_eq!(judged["refused_not_visible"], 0, "{judged}");
     std::fs::remove_dir_all(&dir).ok();
 }

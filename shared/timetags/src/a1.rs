@@ -114,25 +114,38 @@ pub fn read_with(data: &[u8], variant: Variant, options: Options) -> Result<Time
             offset,
             expected: "an 8-byte a1 event",
         })?;
-        let event = decode(raw, variant);
-        let pattern = event & PATTERN_MASK;
-        if event & ROLLOVER_FLAG != 0 {
-            out.counts.rollovers += 1;
-            if !options.keep_flagged {
-                continue;
-            }
-        } else if pattern == 0 {
-            out.counts.empty_records += 1;
-        }
-        let time_ps = t_to_ps(event >> TIME_SHIFT);
-        for channel in 0..=CHANNEL_MAX {
-            if pattern & (1 << channel) != 0 {
-                out.detection(channel, time_ps, offset)?;
-            }
+        let (pattern, time_ps) = decode_event(raw, variant, options, &mut out.counts);
+        for channel in (0..=CHANNEL_MAX).filter(|c| pattern & (1 << c) != 0) {
+            out.detection(channel, time_ps, offset)?;
         }
     }
     Ok(out.finish())
 }
+
+/// One event's detector pattern (0 when it carries no detection, or is dropped) and its time
+/// in ps, counting it in `counts` as [`read_with`] documents. Shared with the stream decoder
+/// ([`crate::stream`]).
+pub(crate) fn decode_event(
+    raw: [u8; EVENT_BYTES],
+    variant: Variant,
+    options: Options,
+    counts: &mut crate::Counts,
+) -> (u64, u64) {
+    let event = decode(raw, variant);
+    let pattern = event & PATTERN_MASK;
+    if event & ROLLOVER_FLAG != 0 {
+        counts.rollovers += 1;
+        if !options.keep_flagged {
+            return (0, 0);
+        }
+    } else if pattern == 0 {
+        counts.empty_records += 1;
+    }
+    (pattern, t_to_ps(event >> TIME_SHIFT))
+}
+
+/// The bytes of one a1 event.
+pub(crate) const EVENT_LEN: usize = EVENT_BYTES;
 
 /// Writes the detections of `tags` as an a1 file, in time order.
 ///

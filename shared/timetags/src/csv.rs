@@ -18,10 +18,8 @@ pub const HEADER: &str = "channel,timestamp_ps";
 pub fn read(data: &[u8]) -> Result<TimeTags, ReadError> {
     let mut out = Collector::new();
     let mut offset = 0;
-    let mut line = 0;
-    let mut seen_content = false;
+    let mut lines = Lines::default();
     while offset < data.len() {
-        line += 1;
         let rest = &data[offset..];
         let Some(len) = rest.iter().position(|&b| b == b'\n') else {
             return Err(ReadError::Truncated {
@@ -29,7 +27,32 @@ pub fn read(data: &[u8]) -> Result<TimeTags, ReadError> {
                 expected: "a newline at the end of the line",
             });
         };
-        let raw = &rest[..len];
+        if let Some((channel, time_ps)) = lines.parse(&rest[..len], offset)? {
+            out.detection(channel, time_ps, offset)?;
+        }
+        offset += len + 1;
+    }
+    Ok(out.finish())
+}
+
+/// The line parser that the file reader and the stream decoder ([`crate::stream`]) share: it
+/// numbers the lines and accepts the header as the first line with content.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Lines {
+    line: usize,
+    seen_content: bool,
+}
+
+impl Lines {
+    /// Parses one line without its `\n` (starting at byte `offset`): a detection, or `None`
+    /// for a blank line or the header.
+    pub(crate) fn parse(
+        &mut self,
+        raw: &[u8],
+        offset: usize,
+    ) -> Result<Option<(u8, u64)>, ReadError> {
+        self.line += 1;
+        let line = self.line;
         let raw = raw.strip_suffix(b"\r").unwrap_or(raw);
         let bad = |expected| ReadError::BadLine {
             offset,
@@ -39,13 +62,12 @@ pub fn read(data: &[u8]) -> Result<TimeTags, ReadError> {
         let text = std::str::from_utf8(raw)
             .map_err(|_| bad("UTF-8 text"))?
             .trim();
-        let first_content = !seen_content;
+        let first_content = !self.seen_content;
         if !text.is_empty() {
-            seen_content = true;
+            self.seen_content = true;
         }
         if text.is_empty() || (first_content && text == HEADER) {
-            offset += len + 1;
-            continue;
+            return Ok(None);
         }
         let (channel, time) = text
             .split_once(',')
@@ -58,10 +80,8 @@ pub fn read(data: &[u8]) -> Result<TimeTags, ReadError> {
             .trim()
             .parse()
             .map_err(|_| bad("a time in ps, an integer 0 to 2^64-1"))?;
-        out.detection(channel, time_ps, offset)?;
-        offset += len + 1;
+        Ok(Some((channel, time_ps)))
     }
-    Ok(out.finish())
 }
 
 /// Writes the detections of `tags` as CSV, in time order. Fails on sync times, which CSV cannot

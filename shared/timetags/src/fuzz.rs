@@ -30,6 +30,7 @@ use std::collections::BTreeMap;
 use std::num::NonZeroU32;
 
 use crate::native::{self, Recording, Recovery};
+use crate::stream::{StreamDecoder, StreamFormat};
 use crate::{a1 as a1_format, csv as csv_format, ptu as ptu_format, ReadError, TimeTags};
 
 /// The coarse PTU unit of the second round trip, ps: not a power of two, so that rounding to
@@ -59,6 +60,7 @@ pub fn a1_legacy(data: &[u8]) {
 
 fn check_a1(data: &[u8], variant: a1_format::Variant) -> Result<TimeTags, ReadError> {
     let result = a1_format::read(data, variant);
+    check_stream("a1", StreamFormat::A1(variant), data, result.as_ref().ok());
     let tags = match &result {
         Ok(tags) => tags,
         Err(e) => {
@@ -122,7 +124,16 @@ fn check_a1(data: &[u8], variant: a1_format::Variant) -> Result<TimeTags, ReadEr
 /// syncs come back exactly; with a coarse unit (250 ps) every time comes back rounded to the
 /// nearest unit, halves up, or the writer refuses a time the unit cannot reach.
 pub fn ptu(data: &[u8]) {
-    let tags = match ptu_format::read(data) {
+    let read = ptu_format::read(data);
+    // The file reader stops at TTResult_NumberOfRecords, the stream at the end of the bytes:
+    // they must agree where the records fill the input.
+    let whole = read.as_ref().ok().filter(|_| {
+        ptu_format::read_header(data, &mut BTreeMap::new()).is_ok_and(|h| {
+            h.records_offset as u128 + 4 * u128::from(h.records) == data.len() as u128
+        })
+    });
+    check_stream("ptu", StreamFormat::Ptu, data, whole);
+    let tags = match read {
         Ok(tags) => tags,
         Err(e) => return check_error("ptu", &e, data),
     };
@@ -182,8 +193,55 @@ pub fn ptu(data: &[u8]) {
     }
 }
 
+/// The stream decoder ([`crate::stream`]) on the same bytes, cut into reads of a size the
+/// input picks: it never panics, every error names an offset within the input, each channel
+/// comes out in order, and where the file reader accepted the input (`file`) the stream gives
+/// exactly its detections, without an error, and ends at a record boundary.
+fn check_stream(name: &str, format: StreamFormat, data: &[u8], file: Option<&TimeTags>) {
+    let cut = 1 + data.first().map_or(0, |&b| usize::from(b % 61));
+    let mut d = StreamDecoder::new(format, crate::ReadOptions::default());
+    let (mut out, mut errors) = (Vec::new(), Vec::new());
+    let mut fatal = None;
+    for chunk in data.chunks(cut) {
+        if let Err(e) = d.push(chunk, &mut out, &mut errors) {
+            fatal = Some(e);
+            break;
+        }
+    }
+    for e in errors.iter().chain(&fatal) {
+        check_error(name, e, data);
+    }
+    let mut per: BTreeMap<u8, Vec<u64>> = BTreeMap::new();
+    for &(c, t) in &out {
+        per.entry(c).or_default().push(t);
+    }
+    assert!(
+        per.values().all(|v| v.windows(2).all(|w| w[0] <= w[1])),
+        "{name} stream: a channel out of order"
+    );
+    if let Some(tags) = file {
+        assert!(
+            fatal.is_none() && errors.is_empty(),
+            "{name} stream: rejects what the file reader accepts: {fatal:?} {errors:?}"
+        );
+        assert_eq!(
+            per, tags.channels,
+            "{name} stream: differs from the file reader"
+        );
+        if let Err(e) = d.finish() {
+            panic!("{name} stream: a complete input ends mid-record: {e}");
+        }
+    }
+}
+
 /// The CSV reader. The round trip is exact: CSV holds every channel and time.
 pub fn csv(data: &[u8]) {
+    check_stream(
+        "csv",
+        StreamFormat::Csv,
+        data,
+        csv_format::read(data).as_ref().ok(),
+    );
     let tags = match csv_format::read(data) {
         Ok(tags) => tags,
         Err(e) => return check_error("csv", &e, data),

@@ -11,6 +11,8 @@
 //! - [`csv`]: `channel,timestamp_ps` text lines;
 //! - [`native`]: skyclock's own recording format, with CRC32 chunks, stream sequence ranges,
 //!   gaps and the run's predicted link states;
+//! - [`stream`]: the same formats (but native) decoded incrementally from a byte stream, as a
+//!   time-tagger writes it to a pipe or a socket;
 //! - [`fuzz`]: one entry point per reader that asserts its invariants, for fuzzers;
 //! - [`delays`]: the channel-delay calibration file (TOML) that the sources inject and the
 //!   correlator subtracts.
@@ -45,6 +47,7 @@ mod format;
 pub mod fuzz;
 pub mod native;
 pub mod ptu;
+pub mod stream;
 
 use std::collections::BTreeMap;
 

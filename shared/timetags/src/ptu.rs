@@ -29,6 +29,7 @@
 //! Times convert to ps as `units * resolution`. When the resolution is a whole number of ps (all
 //! current hardware) this is exact integer arithmetic; otherwise it is rounded from f64.
 
+use std::collections::BTreeMap;
 use std::num::NonZeroU32;
 
 use crate::{bytes_at, Collector, ReadError, TimeTags, WriteError};
@@ -90,7 +91,7 @@ const WHOLE_PS_TOLERANCE: f64 = 1e-6;
 /// 2^64, exactly representable as f64; every f64 below it fits a u64.
 const TWO_POW_64: f64 = 18_446_744_073_709_551_616.0;
 
-#[derive(Clone, Copy)]
+#[derive(Debug, Clone, Copy)]
 enum Layout {
     PicoHarp,
     HydraHarpV1,
@@ -112,7 +113,7 @@ impl Layout {
 }
 
 /// The length of one time unit.
-#[derive(Clone, Copy)]
+#[derive(Debug, Clone, Copy)]
 enum Resolution {
     WholePs(u64),
     Ps(f64),
@@ -163,14 +164,20 @@ fn wide_string(bytes: &[u8]) -> String {
 }
 
 /// The header fields the record decoder needs.
-struct Header {
+pub(crate) struct Header {
     layout: Layout,
-    records: u64,
+    /// `TTResult_NumberOfRecords`.
+    pub(crate) records: u64,
     resolution: Resolution,
-    records_offset: usize,
+    /// Where the records start.
+    pub(crate) records_offset: usize,
 }
 
-fn read_header(data: &[u8], out: &mut Collector) -> Result<Header, ReadError> {
+/// Reads the header of `data`, its fields into `fields`. Shared with the stream decoder.
+pub(crate) fn read_header(
+    data: &[u8],
+    fields: &mut BTreeMap<String, String>,
+) -> Result<Header, ReadError> {
     let magic = bytes_at::<8>(data, 0).ok_or(ReadError::Truncated {
         offset: 0,
         expected: "the 8-byte magic PQTTTR\\0\\0",
@@ -185,8 +192,7 @@ fn read_header(data: &[u8], out: &mut Collector) -> Result<Header, ReadError> {
         offset: 8,
         expected: "an 8-byte version string",
     })?;
-    out.header
-        .insert(VERSION_KEY.to_owned(), c_string(&version));
+    fields.insert(VERSION_KEY.to_owned(), c_string(&version));
 
     let mut record_type = None;
     let mut records = None;
@@ -290,7 +296,7 @@ fn read_header(data: &[u8], out: &mut Collector) -> Result<Header, ReadError> {
         } else {
             ident.clone()
         };
-        out.header.insert(key, text);
+        fields.insert(key, text);
         offset = payload_start + payload_len;
         if ident == TAG_HEADER_END {
             break;
@@ -308,8 +314,8 @@ fn read_header(data: &[u8], out: &mut Collector) -> Result<Header, ReadError> {
 /// Reads a PTU file in T2 mode.
 pub fn read(data: &[u8]) -> Result<TimeTags, ReadError> {
     let mut out = Collector::new();
-    let header = read_header(data, &mut out)?;
-    let mut overflow_units: u64 = 0;
+    let header = read_header(data, &mut out.header)?;
+    let mut decoder = T2Decoder::new(&header);
     let mut offset = header.records_offset;
     // Bounded by the input: each pass consumes 4 bytes or fails.
     for _ in 0..header.records {
@@ -319,56 +325,117 @@ pub fn read(data: &[u8]) -> Result<TimeTags, ReadError> {
                 expected: "a 4-byte T2 record (TTResult_NumberOfRecords counts more)",
             },
         )?);
+        match decoder.record(record, offset, &mut out.counts)? {
+            T2Record::Detection { channel, time_ps } => out.detection(channel, time_ps, offset)?,
+            T2Record::Sync { time_ps } => out.sync(time_ps, offset)?,
+            T2Record::None => {}
+        }
+        offset += RECORD_BYTES;
+    }
+    Ok(out.finish())
+}
+
+/// What one T2 record carries, for the caller to collect.
+pub(crate) enum T2Record {
+    /// A detection.
+    Detection {
+        /// The channel.
+        channel: u8,
+        /// The time, ps.
+        time_ps: u64,
+    },
+    /// A sync input time.
+    Sync {
+        /// The time, ps.
+        time_ps: u64,
+    },
+    /// An overflow or a marker (counted), nothing to collect.
+    None,
+}
+
+/// Decodes T2 records one at a time, carrying the overflow count between them: the file
+/// reader's and the stream decoder's ([`crate::stream`]) one record loop.
+#[derive(Debug)]
+pub(crate) struct T2Decoder {
+    layout: Layout,
+    resolution: Resolution,
+    overflow_units: u64,
+}
+
+/// The bytes of one T2 record.
+pub(crate) const RECORD_LEN: usize = RECORD_BYTES;
+
+impl T2Decoder {
+    pub(crate) fn new(header: &Header) -> Self {
+        T2Decoder {
+            layout: header.layout,
+            resolution: header.resolution,
+            overflow_units: 0,
+        }
+    }
+
+    /// Decodes the record at `offset`, counting overflows and markers in `counts`.
+    pub(crate) fn record(
+        &mut self,
+        record: u32,
+        offset: usize,
+        counts: &mut crate::Counts,
+    ) -> Result<T2Record, ReadError> {
         let overflow = ReadError::CounterOverflow { offset };
+        let resolution = self.resolution;
         let time_ps = |overflow_units: u64, time: u32| {
             overflow_units
                 .checked_add(u64::from(time))
-                .and_then(|units| header.resolution.to_ps(units))
+                .and_then(|units| resolution.to_ps(units))
                 .ok_or(overflow.clone())
         };
-        match header.layout {
+        match self.layout {
             Layout::PicoHarp => {
                 let channel = (record >> 28) as u8;
                 let time = record & 0x0FFF_FFFF;
                 if channel != 0xF {
-                    out.detection(channel, time_ps(overflow_units, time)?, offset)?;
+                    let time_ps = time_ps(self.overflow_units, time)?;
+                    return Ok(T2Record::Detection { channel, time_ps });
                 } else if record & 0xF == 0 {
-                    overflow_units = overflow_units
+                    self.overflow_units = self
+                        .overflow_units
                         .checked_add(PICOHARP_WRAP)
                         .ok_or(overflow.clone())?;
-                    out.counts.overflows += 1;
+                    counts.overflows += 1;
                 } else {
-                    out.counts.markers += 1;
+                    counts.markers += 1;
                 }
             }
             Layout::HydraHarpV1 | Layout::Generic => {
                 let channel = ((record >> 25) & 0x3F) as u8;
                 let time = record & GENERIC_TIME_MASK;
                 if record & SPECIAL_BIT == 0 {
-                    out.detection(channel, time_ps(overflow_units, time)?, offset)?;
-                    offset += RECORD_BYTES;
-                    continue;
+                    let time_ps = time_ps(self.overflow_units, time)?;
+                    return Ok(T2Record::Detection { channel, time_ps });
                 }
                 match channel {
                     OVERFLOW_CHANNEL => {
-                        let (wrap, count) = match header.layout {
+                        let (wrap, count) = match self.layout {
                             Layout::HydraHarpV1 => (HYDRAHARP_V1_WRAP, 1),
                             _ => (GENERIC_WRAP, u64::from(time.max(1))),
                         };
-                        overflow_units = overflow_units
+                        self.overflow_units = self
+                            .overflow_units
                             .checked_add(wrap * count)
                             .ok_or(overflow.clone())?;
-                        out.counts.overflows += count;
+                        counts.overflows += count;
                     }
-                    0 => out.sync(time_ps(overflow_units, time)?, offset)?,
-                    1..=15 => out.counts.markers += 1,
+                    0 => {
+                        let time_ps = time_ps(self.overflow_units, time)?;
+                        return Ok(T2Record::Sync { time_ps });
+                    }
+                    1..=15 => counts.markers += 1,
                     _ => return Err(ReadError::ReservedSpecial { offset, channel }),
                 }
             }
         }
-        offset += RECORD_BYTES;
+        Ok(T2Record::None)
     }
-    Ok(out.finish())
 }
 
 fn push_tag(out: &mut Vec<u8>, ident: &str, tag_type: u32, value: i64) {

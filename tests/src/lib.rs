@@ -111,8 +111,20 @@ impl Run {
     /// Spawns service `name` with `args`, its stderr and stdout in `<dir>/<label>.log`.
     /// Returns its index for [`Run::wait`], [`Run::signal`] and [`Run::pid`].
     pub fn spawn(&mut self, label: &str, name: &str, args: &[String]) -> usize {
+        let program = self.bin.join(name);
+        self.spawn_program(label, &program, args)
+    }
+
+    /// [`Run::spawn`] for any program (a path, or a name on `PATH`), under the same watchdog.
+    pub fn spawn_program(
+        &mut self,
+        label: &str,
+        program: &std::path::Path,
+        args: &[String],
+    ) -> usize {
+        let name = program.display();
         let log = std::fs::File::create(self.dir.join(format!("{label}.log"))).expect("log file");
-        let child = Command::new(self.bin.join(name))
+        let child = Command::new(program)
             .args(args)
             .stdout(log.try_clone().expect("log file"))
             .stderr(log)

@@ -365,3 +365,363 @@ fn a_recording_killed_mid_run_reads_up_to_its_last_complete_chunk() {
         None => assert!(Recording::open(&data, Recovery::Strict).is_ok()),
     }
 }
+
+/// SplitMix64: the generator's own random numbers (independent of the emulator's).
+fn splitmix(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// An independent two-way link as two a1 files' bytes (party a, party b; channel 0 local,
+/// 1 remote), written as S-Fifteen's `readevents` streams them: static, light time `light_ps`,
+/// B's clock `delta_ps` ahead of A's, `rate` pairs/s each way over `duration_s`, each photon
+/// with a detector jitter uniform over +-`jitter_ps`, and uncorrelated counts on every channel.
+fn two_way_a1(light_ps: u64, delta_ps: u64, rate: f64, duration_s: f64) -> [Vec<u8>; 2] {
+    let mut rng = 0x5EED_0014u64;
+    let uniform = |rng: &mut u64| (splitmix(rng) >> 11) as f64 / (1u64 << 53) as f64;
+    let jitter_ps = 150.0;
+    // Events per party: (time_ps on its clock, channel).
+    let mut events: [Vec<(u64, u64)>; 2] = [Vec::new(), Vec::new()];
+    let start_ps = 2_000_000_000_000u64;
+    let end_ps = start_ps + (duration_s * 1e12) as u64;
+    for from in 0..2 {
+        let mut t = start_ps as f64;
+        loop {
+            t += -(1.0 - uniform(&mut rng)).ln() / rate * 1e12;
+            if t >= end_ps as f64 {
+                break;
+            }
+            let jit = |rng: &mut u64| ((uniform(rng) * 2.0 - 1.0) * jitter_ps) as i64;
+            let emit = t as u64;
+            let arrive = emit + light_ps;
+            // A's clock is true time, B's is true time + delta.
+            let (local, remote) = if from == 0 {
+                (emit, arrive + delta_ps)
+            } else {
+                (emit + delta_ps, arrive)
+            };
+            events[from].push((local.saturating_add_signed(jit(&mut rng)), 0));
+            events[1 - from].push((remote.saturating_add_signed(jit(&mut rng)), 1));
+        }
+        // Background counts, a fifth of the pair rate on each channel.
+        for ch in 0..2 {
+            let mut t = start_ps as f64;
+            loop {
+                t += -(1.0 - uniform(&mut rng)).ln() / (rate / 5.0) * 1e12;
+                if t >= end_ps as f64 {
+                    break;
+                }
+                events[from].push((t as u64, ch));
+            }
+        }
+    }
+    events.map(|mut ev| {
+        ev.sort();
+        let mut bytes = Vec::with_capacity(ev.len() * 8);
+        for (t, ch) in ev {
+            let units = skyclock_timetags::a1::ps_to_t(t).unwrap();
+            bytes.extend(((units << 10) | (1 << ch)).to_le_bytes());
+        }
+        bytes
+    })
+}
+
+/// Live ingest (issue 14): the same a1 bytes, once replayed as files and once written into
+/// two named pipes by a generator process at a controlled pace (reads of 4 093 bytes, which cut
+/// events in two, a millisecond apart), give the correlator the same estimates, field for
+/// field; nothing is dropped or malformed, every byte arrives, and the arrival-to-publish
+/// latency histogram is written. The estimates find the generator's delta.
+#[test]
+fn a_live_stream_through_a_named_pipe_gives_the_estimates_of_its_file() {
+    let link = "live";
+    let delta_ps = 3_000_000u64;
+    let bytes = two_way_a1(1_500_000_000, delta_ps, 2e5, 3.0);
+    let dir = std::env::temp_dir().join(format!("skyclock-live-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::create_dir_all(&dir).unwrap();
+    let files: Vec<String> = ["a", "b"]
+        .iter()
+        .zip(&bytes)
+        .map(|(party, b)| {
+            let path = dir.join(format!("{party}.a1"));
+            std::fs::write(&path, b).unwrap();
+            format!("{}={link}:{party}:0,1", path.display())
+        })
+        .collect();
+    // No link states come with a1 streams: the correlator runs without (--no-aux).
+    let (from_files, _) = replay_with(
+        "livef",
+        link,
+        &files,
+        &["--speed", "max", "--from", "a1"],
+        &["--no-aux"],
+        None,
+    );
+
+    let mut run = Run::new("livep", &[link], DEADLINE);
+    let (c, out) = spawn_correlator(&mut run, link, &["--no-aux"]);
+    let mut inputs = Vec::new();
+    let mut fifos = Vec::new();
+    for party in ["a", "b"] {
+        let fifo = run.dir.join(format!("{party}.pipe"));
+        let c_path = std::ffi::CString::new(fifo.display().to_string()).unwrap();
+        // SAFETY: mkfifo(3) on a NUL-terminated path in the run's own directory.
+        assert_eq!(unsafe { libc::mkfifo(c_path.as_ptr(), 0o600) }, 0);
+        inputs.push(format!("{}={link}:{party}:0,1", fifo.display()));
+        fifos.push(fifo);
+    }
+    let report = out.join("ingest.json");
+    let hgrm = out.join("ingest-latency.hgrm");
+    let mut args: Vec<String> = ["--run-id", &run.id, "--live", "--from", "a1"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    args.extend([
+        "--report".into(),
+        report.display().to_string(),
+        "--latency-hgrm".into(),
+        hgrm.display().to_string(),
+    ]);
+    args.extend(inputs);
+    let ingest = run.spawn("ingest", "skyclock-replay", &args);
+    // The generator: a separate process writing each file into its pipe in reads of 4 093
+    // bytes, one every millisecond (about 4 MB/s per party: the link's 2.4e5 tags/s need
+    // 1.9 MB/s), both parties interleaved.
+    let script = "import sys, time\n\
+        data = [open(p, 'rb').read() for p in sys.argv[1:3]]\n\
+        pipes = [open(p, 'wb', buffering=0) for p in sys.argv[3:5]]\n\
+        n = 4093\n\
+        for i in range(0, max(len(d) for d in data), n):\n\
+        \x20   for d, p in zip(data, pipes):\n\
+        \x20       if i < len(d):\n\
+        \x20           p.write(d[i:i + n])\n\
+        \x20   time.sleep(0.001)\n";
+    let mut gen_args = vec!["-c".to_string(), script.to_string()];
+    gen_args.extend(["a", "b"].map(|p| dir.join(format!("{p}.a1")).display().to_string()));
+    gen_args.extend(fifos.iter().map(|f| f.display().to_string()));
+    let g = run.spawn_program("generator", Path::new("python3"), &gen_args);
+    run.wait_ok(g);
+    run.wait_ok(ingest);
+    run.wait_ok(c);
+    let live = std::fs::read_to_string(out.join(format!("estimates-{link}.csv"))).unwrap();
+    let v = read_json(&report);
+    for (inp, b) in v["inputs"].as_array().unwrap().iter().zip(&bytes) {
+        assert_eq!(inp["bytes"], b.len(), "{inp}");
+        assert_eq!(inp["streams"], 1, "{inp}");
+        for k in [
+            "malformed",
+            "unmapped",
+            "dropped_buffer_full",
+            "late",
+            "truncated_streams",
+        ] {
+            assert_eq!(inp[k], 0, "{k}: {inp}");
+        }
+        assert_eq!(inp["tags_published"], b.len() / 8, "{inp}");
+    }
+    assert_eq!(v["discards"], 0, "{v}");
+    let lat = &v["latency_arrival_to_publish_ns"];
+    assert_eq!(lat["count"], (bytes[0].len() + bytes[1].len()) / 8, "{v}");
+    assert!(std::fs::read_to_string(&hgrm)
+        .unwrap()
+        .contains("Percentile"));
+    assert_eq!(live, from_files, "live ingest and file replay differ");
+    // And the estimates are right: the locked ones find delta within their sigmas.
+    let rows = read_csv(&out.join(format!("estimates-{link}.csv")));
+    let locked: Vec<_> = rows.iter().filter(|r| r["status"] == "locked").collect();
+    assert!(
+        locked.len() >= 15,
+        "{} locked of {}",
+        locked.len(),
+        rows.len()
+    );
+    for r in &locked {
+        let est: f64 = r["delta_ps"].parse().unwrap();
+        let sigma: f64 = r["sigma_ps"].parse().unwrap();
+        assert!(
+            (est - delta_ps as f64).abs() < 5.0 * sigma,
+            "delta {est} +- {sigma} against {delta_ps}"
+        );
+    }
+    assert!(run.leftovers().is_empty());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Spawns a correlator of `link` into `<run>/out` with the live run's arguments and `extra`;
+/// returns it and the directory.
+fn spawn_correlator(run: &mut Run, link: &str, extra: &[&str]) -> (usize, std::path::PathBuf) {
+    let out = run.dir.join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    let mut corr = LinkArgs {
+        link: link.into(),
+        duration_s: 0.0,
+        seed: 0,
+    }
+    .correlator(run, &out);
+    corr.extend(extra.iter().map(|s| s.to_string()));
+    (run.spawn("correlator", "skyclock-correlator", &corr), out)
+}
+
+/// A free TCP port on the loopback: bound, read, and released for the ingest.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Connects to the ingest listening on `port`, retrying until it listens (the run's watchdog
+/// bounds the wait).
+fn connect(port: u16) -> std::net::TcpStream {
+    loop {
+        match std::net::TcpStream::connect(("127.0.0.1", port)) {
+            Ok(s) => return s,
+            Err(_) => std::thread::sleep(Duration::from_millis(20)),
+        }
+    }
+}
+
+/// Live ingest of a stream that misbehaves (issue 14), over TCP with `--restart`: the first
+/// connection sends a malformed line and ends inside a line, the second is a new stream. The
+/// malformed line and the cut one are reported with their byte offsets and counted, the good
+/// lines are all published, each connection is an epoch whose batches are numbered from 0,
+/// and a SIGTERM publishes what is pending and writes the report.
+#[test]
+fn a_live_stream_that_breaks_and_restarts_is_counted_and_starts_a_new_epoch() {
+    use std::io::Write as _;
+    let link = "brk";
+    let mut run = Run::new("livebrk", &[link], DEADLINE);
+    let port = free_port();
+    let report = run.dir.join("ingest.json");
+    let log = run.dir.join("published.csv");
+    let args: Vec<String> = [
+        "--run-id",
+        &run.id,
+        "--live",
+        "--restart",
+        "--from",
+        "csv",
+        "--expect-subscribers",
+        "0",
+        "--quiet-ms",
+        "20",
+        "--report",
+        &report.display().to_string(),
+        "--publish-log",
+        &log.display().to_string(),
+        &format!("listen:127.0.0.1:{port}={link}:a:0,1"),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let ingest = run.spawn("ingest", "skyclock-replay", &args);
+    let connect = || connect(port);
+    // Stream 1: 3 good lines, a malformed one (byte 35), one more good, then a line cut at
+    // byte 46.
+    let first = "channel,timestamp_ps\n0,1000\n1,2000\n0,x\n0,3000\n1,40";
+    connect().write_all(first.as_bytes()).unwrap();
+    // Stream 2: two lines.
+    let rows = |path: &Path| read_csv(path).len();
+    run.wait_until(&[(ingest, "ingest")], "the first stream's batches", || {
+        log.exists() && rows(&log) >= 2
+    });
+    connect().write_all(b"0,500\n1,600\n").unwrap();
+    run.wait_until(&[(ingest, "ingest")], "the second stream's batches", || {
+        rows(&log) >= 4
+    });
+    run.signal(ingest, libc::SIGTERM);
+    run.wait_ok(ingest);
+    let v = read_json(&report);
+    let inp = &v["inputs"][0];
+    assert_eq!(inp["streams"], 2, "{inp}");
+    assert_eq!(inp["malformed"], 1, "{inp}");
+    assert_eq!(inp["truncated_streams"], 1, "{inp}");
+    assert_eq!(inp["tags_published"], 5, "{inp}");
+    assert_eq!(inp["bytes"], first.len() + 12, "{inp}");
+    let text = std::fs::read_to_string(run.dir.join("ingest.log")).unwrap();
+    assert!(text.contains("bad CSV line 4 at byte 35"), "{text}");
+    assert!(text.contains("truncated at byte 46"), "{text}");
+    // Two epochs, each numbered from 0 on both channels, with every good tag.
+    let published = read_csv(&log);
+    let epochs: std::collections::BTreeSet<&str> =
+        published.iter().map(|r| r["epoch"].as_str()).collect();
+    assert_eq!(epochs.len(), 2, "{published:?}");
+    for e in &epochs {
+        for ch in ["local", "remote"] {
+            let first_seq = published
+                .iter()
+                .find(|r| r["epoch"] == *e && r["channel"] == ch)
+                .map(|r| r["sequence"].clone());
+            assert_eq!(first_seq.as_deref(), Some("0"), "{e} {ch}: {published:?}");
+        }
+    }
+    let count: usize = published
+        .iter()
+        .map(|r| r["count"].parse::<usize>().unwrap())
+        .sum();
+    assert_eq!(count, 5);
+    assert!(run.leftovers().is_empty());
+}
+
+/// Back-pressure of the live ingest (issue 14): with the correlator stopped (SIGSTOP), the
+/// publisher waits, the reader goes on reading the tagger's stream into a buffer of
+/// `--max-buffer-tags`, and drops, counted, what does not fit; every tag sent is either
+/// published or counted as dropped, and none is discarded on the wire.
+#[test]
+fn a_live_ingest_behind_a_stopped_correlator_buffers_to_its_bound_and_counts_the_rest() {
+    use std::io::Write as _;
+    let link = "bp";
+    let mut run = Run::new("livebp", &[link], DEADLINE);
+    // Party b never comes: the correlator gives up on its streams soon.
+    let (c, _) = spawn_correlator(&mut run, link, &["--idle-grace-s", "2"]);
+    let port = free_port();
+    let report = run.dir.join("ingest.json");
+    let args: Vec<String> = [
+        "--run-id",
+        &run.id,
+        "--live",
+        "--from",
+        "csv",
+        "--max-buffer-tags",
+        "20000",
+        "--report",
+        &report.display().to_string(),
+        &format!("listen:127.0.0.1:{port}={link}:a:0,1"),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let ingest = run.spawn("ingest", "skyclock-replay", &args);
+    let mut stream = connect(port);
+    run.signal(c, libc::SIGSTOP);
+    // 200 000 tags 10 us apart on two channels: 2 s of the tagger's time, 200 batches.
+    let lines = 200_000u64;
+    let mut text = String::from("channel,timestamp_ps\n");
+    for k in 0..lines {
+        text.push_str(&format!(
+            "{},{}\n",
+            k % 2,
+            1_000_000_000_000 + k * 10_000_000
+        ));
+    }
+    stream.write_all(text.as_bytes()).unwrap();
+    drop(stream);
+    std::thread::sleep(Duration::from_millis(1500));
+    run.signal(c, libc::SIGCONT);
+    run.wait_ok(ingest);
+    run.wait_ok(c);
+    let v = read_json(&report);
+    let inp = &v["inputs"][0];
+    let published = inp["tags_published"].as_u64().unwrap();
+    let dropped = inp["dropped_buffer_full"].as_u64().unwrap();
+    assert!(dropped > 0 && published >= 20_000, "{inp}");
+    assert_eq!(published + dropped, lines, "{inp}");
+    assert_eq!(v["discards"], 0, "{v}");
+    let log = std::fs::read_to_string(run.dir.join("ingest.log")).unwrap();
+    assert!(log.contains("--max-buffer-tags 20000"), "{log}");
+    assert!(run.leftovers().is_empty());
+}

@@ -20,6 +20,8 @@
 //! - **An injected offset** (`--offset-ps PARTY=PS`) moves every timestamp of one party, for
 //!   tests.
 
+mod live;
+
 use std::borrow::Cow;
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -119,6 +121,37 @@ struct Args {
     /// JSON report written at exit: batches, tags, link states, discards, pacing percentiles.
     #[arg(long)]
     report: Option<PathBuf>,
+    /// Ingest live byte streams instead of files: each INPUT is
+    /// `SOURCE=LINK:PARTY:LOCAL,REMOTE`, SOURCE being `-` (standard input), `tcp:HOST:PORT`
+    /// (connect), `listen:ADDR:PORT` (accept) or a path (a named pipe; with --follow a file
+    /// that is still growing). Needs --from. Batches close on the tagger's time, or after
+    /// --quiet-ms without records; every stream is an epoch.
+    #[arg(long)]
+    live: bool,
+    /// With --live: read path inputs as growing files (as `tail -f`); a file cut shorter
+    /// starts a new stream.
+    #[arg(long, requires = "live")]
+    follow: bool,
+    /// With --live: when a stream ends, wait for the next one (reopen the pipe, accept the
+    /// next connection, reconnect), each a new epoch. Default: the input ends with its stream.
+    #[arg(long, requires = "live")]
+    restart: bool,
+    /// With --live: after this long without a record, publish what is pending up to the latest
+    /// time seen, ms.
+    #[arg(long, default_value_t = 50)]
+    quiet_ms: u64,
+    /// With --live: what a malformed record does, `skip` (report it with its byte offset and
+    /// go on, counted) or `stop` (end the ingest).
+    #[arg(long, default_value = "skip")]
+    on_malformed: String,
+    /// With --live: tags read but not yet published, at most; beyond it, while the pipeline is
+    /// behind, the readers drop (counted, warned) rather than stall the tagger's stream.
+    #[arg(long, default_value_t = 50_000_000)]
+    max_buffer_tags: u64,
+    /// With --live: the latency from each record's arrival to its batch's publication, as an
+    /// HdrHistogram percentile-distribution file, values in us. Default: none.
+    #[arg(long)]
+    latency_hgrm: Option<PathBuf>,
     /// Print the inputs' links, comma-separated, whether every input carries link states
     /// (`states=yes|no`), and the time they cover (`span_s=START,DURATION`, s), then exit
     /// without publishing (for launch scripts).
@@ -218,7 +251,14 @@ struct Port {
 }
 
 fn main() {
-    skyclock_service::main_with(|| run(Args::parse()));
+    skyclock_service::main_with(|| {
+        let args = Args::parse();
+        if args.live {
+            live::run(args)
+        } else {
+            run(args)
+        }
+    });
 }
 
 /// Maps `path` read-only.
@@ -319,19 +359,10 @@ fn open_input<'a>(
         Parsed::Tags(tags)
     };
     if let Some(m) = &file.mapping {
-        let parts: Vec<&str> = m.split(':').collect();
-        let bad = || format!("input {spec:?}: expected FILE=LINK:PARTY[:LOCAL,REMOTE]");
-        if parts.len() < 2 || parts.len() > 3 {
-            bail!(bad());
-        }
-        link = Some(LinkId::new(parts[0]).with_context(bad)?);
-        party = Some(Party::from_name(parts[1]).with_context(bad)?);
-        if let Some(c) = parts.get(2) {
-            let (l, r) = c.split_once(',').with_context(bad)?;
-            channels = [l.parse().with_context(bad)?, r.parse().with_context(bad)?];
-            if channels[0] == channels[1] {
-                bail!("input {spec:?}: the local and remote channels must differ");
-            }
+        let (l, p, c) = parse_mapping(spec, m)?;
+        (link, party) = (Some(l), Some(p));
+        if let Some(c) = c {
+            channels = c;
         }
     }
     let (Some(link), Some(party)) = (link, party) else {
@@ -350,6 +381,51 @@ fn open_input<'a>(
         offset_ps: offsets[usize::from(party.code())],
         data: parsed,
     })
+}
+
+/// A latency's percentiles as the reports give them.
+fn percentiles_json(p: &skyclock_pipeline::latency::Percentiles) -> serde_json::Value {
+    json!({
+        "p50_ns": p.p50_ns, "p90_ns": p.p90_ns, "p99_ns": p.p99_ns,
+        "p999_ns": p.p999_ns, "max_ns": p.max_ns, "count": p.count,
+    })
+}
+
+/// The publish log (`--publish-log`), its header written; none without a path.
+fn publish_log(path: Option<&Path>) -> Result<Option<BufWriter<File>>> {
+    let Some(p) = path else {
+        return Ok(None);
+    };
+    let mut w = BufWriter::new(File::create(p).with_context(|| format!("create {}", p.display()))?);
+    writeln!(
+        w,
+        "link,party,epoch,sequence,channel,count,first_ps,last_ps,end_ps,publish_time_ns,discards"
+    )?;
+    Ok(Some(w))
+}
+
+/// Parses an input's mapping `LINK:PARTY[:LOCAL,REMOTE]` (`spec` is the whole input, for
+/// errors): the link, the party, and the file channels of the local and remote detectors.
+fn parse_mapping(spec: &str, m: &str) -> Result<(LinkId, Party, Option<[u8; 2]>)> {
+    let parts: Vec<&str> = m.split(':').collect();
+    let bad = || format!("input {spec:?}: expected INPUT=LINK:PARTY[:LOCAL,REMOTE]");
+    if parts.len() < 2 || parts.len() > 3 {
+        bail!(bad());
+    }
+    let link = LinkId::new(parts[0]).with_context(bad)?;
+    let party = Party::from_name(parts[1]).with_context(bad)?;
+    let channels = match parts.get(2) {
+        Some(c) => {
+            let (l, r) = c.split_once(',').with_context(bad)?;
+            let channels: [u8; 2] = [l.parse().with_context(bad)?, r.parse().with_context(bad)?];
+            if channels[0] == channels[1] {
+                bail!("input {spec:?}: the local and remote channels must differ");
+            }
+            Some(channels)
+        }
+        None => None,
+    };
+    Ok((link, party, channels))
 }
 
 /// The channel of a mapping slot: 0 is the local detector, 1 the remote one.
@@ -649,18 +725,7 @@ fn run(args: Args) -> Result<()> {
         .update_connections()
         .map_err(iox("update connections"))?;
 
-    let mut log = match &args.publish_log {
-        Some(p) => {
-            let mut w =
-                BufWriter::new(File::create(p).with_context(|| format!("create {}", p.display()))?);
-            writeln!(
-                w,
-                "link,party,epoch,sequence,channel,count,first_ps,last_ps,end_ps,publish_time_ns,discards"
-            )?;
-            Some(w)
-        }
-        None => None,
-    };
+    let mut log = publish_log(args.publish_log.as_deref())?;
     let nonce = SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
@@ -840,10 +905,7 @@ fn run(args: Args) -> Result<()> {
             "batch_discards": discards.get(),
             "state_discards": state_discards.get(),
             "streams": streams,
-            "pacing_delay_ns": {
-                "p50_ns": pct.p50_ns, "p90_ns": pct.p90_ns, "p99_ns": pct.p99_ns,
-                "p999_ns": pct.p999_ns, "max_ns": pct.max_ns, "count": pct.count,
-            },
+            "pacing_delay_ns": percentiles_json(&pct),
         });
         std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
             .with_context(|| format!("write {}", path.display()))?;

@@ -48,6 +48,11 @@ impl Latency {
         self.hist.saturating_record(ns.clamp(1, MAX_LATENCY_NS));
     }
 
+    /// Records the same latency `n` times (clamped as [`Latency::record`]).
+    pub fn record_n(&mut self, ns: u64, n: u64) {
+        let _ = self.hist.record_n(ns.clamp(1, MAX_LATENCY_NS), n);
+    }
+
     /// The number of values recorded.
     pub fn count(&self) -> u64 {
         self.hist.len()

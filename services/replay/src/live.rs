@@ -539,6 +539,12 @@ pub fn run(args: Args) -> Result<()> {
         args.batch_ms > 0.0 && args.batch_ms.is_finite(),
         "--batch-ms must be > 0"
     );
+    if !args.offset_ps.is_empty() || args.loops != 1 || args.print_links || args.speed != "real" {
+        bail!(
+            "--live takes a stream as it comes: --offset-ps, --loops, --speed and --print-links \
+             are for files"
+        );
+    }
     anyhow::ensure!(args.max_buffer_tags > 0, "--max-buffer-tags must be > 0");
     let batch_ps = (args.batch_ms * 1e9).round() as u64;
     let options = ReadOptions {

@@ -725,3 +725,76 @@ fn a_live_ingest_behind_a_stopped_correlator_buffers_to_its_bound_and_counts_the
     assert!(log.contains("--max-buffer-tags 20000"), "{log}");
     assert!(run.leftovers().is_empty());
 }
+
+/// Live ingest of a file that is still growing (`--follow`, issue 14): lines appended in two
+/// writes, the second finishing a line the first cut, are all published; a file cut shorter
+/// starts a new stream (a new epoch); a SIGTERM ends the ingest with its report.
+#[test]
+fn a_growing_file_is_followed_and_a_truncated_one_is_a_new_stream() {
+    use std::io::Write as _;
+    let link = "fol";
+    let mut run = Run::new("livefol", &[link], DEADLINE);
+    let file = run.dir.join("tags.csv");
+    std::fs::write(&file, "channel,timestamp_ps\n0,1000\n1,20").unwrap();
+    let report = run.dir.join("ingest.json");
+    let log = run.dir.join("published.csv");
+    let args: Vec<String> = [
+        "--run-id",
+        &run.id,
+        "--live",
+        "--follow",
+        "--from",
+        "csv",
+        "--expect-subscribers",
+        "0",
+        "--quiet-ms",
+        "20",
+        "--report",
+        &report.display().to_string(),
+        "--publish-log",
+        &log.display().to_string(),
+        &format!("{}={link}:a:0,1", file.display()),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let ingest = run.spawn("ingest", "skyclock-replay", &args);
+    let published = |log: &Path| -> usize {
+        if !log.exists() {
+            return 0;
+        }
+        read_csv(log)
+            .iter()
+            .map(|r| r["count"].parse::<usize>().unwrap())
+            .sum()
+    };
+    run.wait_until(&[(ingest, "ingest")], "the first tag", || {
+        published(&log) >= 1
+    });
+    let mut f = std::fs::OpenOptions::new()
+        .append(true)
+        .open(&file)
+        .unwrap();
+    f.write_all(b"00\n0,3000\n").unwrap();
+    drop(f);
+    run.wait_until(&[(ingest, "ingest")], "the appended tags", || {
+        published(&log) >= 3
+    });
+    // Cut shorter: a new stream from its first byte.
+    std::fs::write(&file, "0,500\n").unwrap();
+    run.wait_until(&[(ingest, "ingest")], "the new stream's tag", || {
+        published(&log) >= 4
+    });
+    run.signal(ingest, libc::SIGTERM);
+    run.wait_ok(ingest);
+    let v = read_json(&report);
+    let inp = &v["inputs"][0];
+    assert_eq!(inp["streams"], 2, "{inp}");
+    assert_eq!(inp["tags_published"], 4, "{inp}");
+    assert_eq!(inp["malformed"], 0, "{inp}");
+    assert_eq!(v["stopped_by_signal"], true, "{v}");
+    let epochs: std::collections::BTreeSet<String> =
+        read_csv(&log).iter().map(|r| r["epoch"].clone()).collect();
+    assert_eq!(epochs.len(), 2);
+    assert!(run.leftovers().is_empty());
+}

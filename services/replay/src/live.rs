@@ -114,6 +114,17 @@ struct Counts {
     truncated_streams: AtomicU64,
 }
 
+/// How a stream ended.
+enum StreamEnd {
+    /// Its end (EOF, a closed connection, a read error).
+    Ended,
+    /// A followed file was cut shorter: a new stream from its start.
+    Truncated,
+    /// The ingest stops (a termination request, or a malformed record with --on-malformed
+    /// stop).
+    Stop,
+}
+
 /// What a reader thread needs.
 struct Reader {
     input: usize,
@@ -168,12 +179,16 @@ impl Reader {
             self.tx
                 .send(Msg::Start { input: self.input })
                 .context("the publisher is gone")?;
-            let go_on = self.one_stream(stream)?;
+            let end = self.one_stream(stream)?;
             self.tx
                 .send(Msg::End { input: self.input })
                 .context("the publisher is gone")?;
-            if !go_on || !self.restart || self.source == Source::Stdin {
-                return Ok(());
+            match end {
+                StreamEnd::Stop => return Ok(()),
+                // A followed file cut shorter: read it again from its start.
+                StreamEnd::Truncated => continue,
+                StreamEnd::Ended if !self.restart || self.source == Source::Stdin => return Ok(()),
+                StreamEnd::Ended => {}
             }
             info!(input = %self.spec, "stream ended; waiting for the next one (--restart)");
         }
@@ -196,16 +211,15 @@ impl Reader {
         }
     }
 
-    /// Reads one stream to its end. Returns false when the ingest must stop (a malformed
-    /// record with --on-malformed stop).
-    fn one_stream(&self, mut stream: Box<dyn Read + Send>) -> Result<bool> {
+    /// Reads one stream to its end, and says how it ended.
+    fn one_stream(&self, mut stream: Box<dyn Read + Send>) -> Result<StreamEnd> {
         let mut decoder = StreamDecoder::new(self.format, self.options);
         let mut buf = vec![0u8; READ_BYTES];
         let (mut out, mut errors) = (Vec::new(), Vec::new());
         let mut logged = 0u64;
         loop {
             if self.stop.load(Ordering::Relaxed) {
-                return Ok(false);
+                return Ok(StreamEnd::Stop);
             }
             let n = match stream.read(&mut buf) {
                 Ok(0) if self.follow => {
@@ -214,7 +228,7 @@ impl Reader {
                         let len = std::fs::metadata(p).map_or(u64::MAX, |m| m.len());
                         if len < decoder.offset() {
                             info!(input = %self.spec, "the file was truncated: a new stream");
-                            return Ok(true);
+                            return Ok(StreamEnd::Truncated);
                         }
                     }
                     std::thread::sleep(Duration::from_millis(POLL_MS));
@@ -239,7 +253,7 @@ impl Reader {
                 let k = self.counts.malformed.fetch_add(1, Ordering::Relaxed);
                 if self.stop_on_malformed {
                     warn!(input = %self.spec, "malformed record, stopping (--on-malformed stop): {e}");
-                    return Ok(false);
+                    return Ok(StreamEnd::Stop);
                 }
                 if k < LOGGED_ERRORS {
                     warn!(input = %self.spec, "malformed record skipped: {e}");
@@ -294,7 +308,7 @@ impl Reader {
                 .fetch_add(1, Ordering::Relaxed);
             warn!(input = %self.spec, "the stream ended inside a record ({} bytes in all): {e}", decoder.offset());
         }
-        Ok(true)
+        Ok(StreamEnd::Ended)
     }
 }
 

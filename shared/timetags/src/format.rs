@@ -11,7 +11,7 @@ use std::fmt;
 use std::num::NonZeroU32;
 use std::str::FromStr;
 
-use crate::{a1, csv, native, ptu, ReadError, TimeTags, WriteError};
+use crate::{a1, compact, csv, native, ptu, ReadError, TimeTags, WriteError};
 
 /// What a reader may drop, for [`Format::read_with`]. The default is each reader's default.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -33,6 +33,8 @@ pub enum Format {
     Native,
     /// `channel,timestamp_ps` text lines.
     Csv,
+    /// skyclock's compact batches (Elias-Fano, about 2.4 bytes per timestamp at 5e6/s).
+    Compact,
 }
 
 /// What a user may name, and what the names mean, for `--help` texts.
@@ -40,21 +42,24 @@ pub const FORMAT_HELP: &str = "Formats: a1 (S-Fifteen/qcrypto, 8-byte events in 
     channels 0-3, extension .a1; events flagged as rollovers, bit 4, are dropped and counted \
     unless --keep-flagged-a1), a1-legacy (a1 with the 32-bit halves swapped; never detected), \
     ptu (PicoQuant T2, magic PQTTTR, extension .ptu), native (skyclock recordings, magic \
-    SKYCLOCK, extension .skyc), csv (channel,timestamp_ps lines, extension .csv). Without \
+    SKYCLOCK, extension .skyc), csv (channel,timestamp_ps lines, extension .csv), compact \
+    (skyclock's compact batches, about 2.4 bytes per timestamp at 5e6/s, magic SKYCOMP1, \
+    extension .skyz). Without \
     a format named, a file's format is detected from its magic bytes, then its extension; .dat \
     and other extensions must be named.";
 
 impl Format {
     /// Every format.
-    pub const ALL: [Format; 5] = [
+    pub const ALL: [Format; 6] = [
         Format::A1,
         Format::A1Legacy,
         Format::Ptu,
         Format::Native,
         Format::Csv,
+        Format::Compact,
     ];
 
-    /// The format's name (`a1`, `a1-legacy`, `ptu`, `native`, `csv`).
+    /// The format's name (`a1`, `a1-legacy`, `ptu`, `native`, `csv`, `compact`).
     pub fn name(self) -> &'static str {
         match self {
             Format::A1 => "a1",
@@ -62,6 +67,7 @@ impl Format {
             Format::Ptu => "ptu",
             Format::Native => "native",
             Format::Csv => "csv",
+            Format::Compact => "compact",
         }
     }
 
@@ -71,6 +77,8 @@ impl Format {
             Some(Format::Ptu)
         } else if native::detect(data) {
             Some(Format::Native)
+        } else if compact::detect(data) {
+            Some(Format::Compact)
         } else if data.starts_with(csv::HEADER.as_bytes()) {
             Some(Format::Csv)
         } else {
@@ -85,6 +93,7 @@ impl Format {
             "skyc" => Some(Format::Native),
             "a1" => Some(Format::A1),
             "csv" => Some(Format::Csv),
+            "skyz" => Some(Format::Compact),
             _ => None,
         }
     }
@@ -107,6 +116,7 @@ impl Format {
             Format::Ptu => ptu::read(data),
             Format::Native => native::read(data),
             Format::Csv => csv::read(data),
+            Format::Compact => compact::read(data),
         }
     }
 
@@ -122,6 +132,7 @@ impl Format {
             Format::Ptu => ptu::write(tags, ptu_resolution_ps),
             Format::Native => native::write(tags),
             Format::Csv => csv::write(tags),
+            Format::Compact => compact::write(tags),
         }
     }
 
@@ -130,7 +141,7 @@ impl Format {
         match self {
             Format::A1 | Format::A1Legacy => a1::CHANNEL_MAX,
             Format::Ptu => 63,
-            Format::Native | Format::Csv => u8::MAX,
+            Format::Native | Format::Csv | Format::Compact => u8::MAX,
         }
     }
 }
@@ -143,7 +154,7 @@ impl fmt::Display for Format {
 
 /// A name that is not a format.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown format {0:?}: expected a1, a1-legacy, ptu, native or csv")]
+#[error("unknown format {0:?}: expected a1, a1-legacy, ptu, native, csv or compact")]
 pub struct UnknownFormat(pub String);
 
 impl FromStr for Format {

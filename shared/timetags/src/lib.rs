@@ -9,6 +9,8 @@
 //! - [`a1`]: the S-Fifteen / qcrypto "a1" binary format (and its legacy word order);
 //! - [`ptu`]: PicoQuant unified TTTR files in T2 mode;
 //! - [`csv`]: `channel,timestamp_ps` text lines;
+//! - [`compact`]: skyclock's compact batches ([`skyclock_compact`]), about 2.4 bytes per
+//!   timestamp where the others take 4 to 16;
 //! - [`native`]: skyclock's own recording format, with CRC32 chunks, stream sequence ranges,
 //!   gaps and the run's predicted link states;
 //! - [`stream`]: the same formats (but native) decoded incrementally from a byte stream, as a
@@ -40,6 +42,7 @@
 #![deny(missing_docs)]
 
 pub mod a1;
+pub mod compact;
 pub mod csv;
 pub mod delays;
 mod error;

@@ -46,15 +46,15 @@ pub enum StreamFormat {
 }
 
 impl StreamFormat {
-    /// The stream form of a file format; `None` for the native format, whose chunks are
-    /// written whole by skyclock's recorder (replay them as files).
+    /// The stream form of a file format; `None` for the native and compact formats, whose
+    /// chunks skyclock writes whole (replay them as files).
     pub fn of(format: Format) -> Option<StreamFormat> {
         match format {
             Format::A1 => Some(StreamFormat::A1(a1::Variant::Standard)),
             Format::A1Legacy => Some(StreamFormat::A1(a1::Variant::Legacy)),
             Format::Ptu => Some(StreamFormat::Ptu),
             Format::Csv => Some(StreamFormat::Csv),
-            Format::Native => None,
+            Format::Native | Format::Compact => None,
         }
     }
 }

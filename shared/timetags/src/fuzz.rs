@@ -31,7 +31,10 @@ use std::num::NonZeroU32;
 
 use crate::native::{self, Recording, Recovery};
 use crate::stream::{StreamDecoder, StreamFormat};
-use crate::{a1 as a1_format, csv as csv_format, ptu as ptu_format, ReadError, TimeTags};
+use crate::{
+    a1 as a1_format, compact as compact_format, csv as csv_format, ptu as ptu_format, ReadError,
+    TimeTags,
+};
 
 /// The coarse PTU unit of the second round trip, ps: not a power of two, so that rounding to
 /// the unit is exercised on every time.
@@ -232,6 +235,23 @@ fn check_stream(name: &str, format: StreamFormat, data: &[u8], file: Option<&Tim
             panic!("{name} stream: a complete input ends mid-record: {e}");
         }
     }
+}
+
+/// The compact reader ([`compact_format::read`]). The round trip is exact: the format holds
+/// every channel and time; and what it accepts is what its writer writes for those tags (the
+/// batches are canonical, cut at the writer's batch length).
+pub fn compact(data: &[u8]) {
+    let tags = match compact_format::read(data) {
+        Ok(tags) => tags,
+        Err(e) => return check_error("compact", &e, data),
+    };
+    check_tags("compact", &tags, data);
+    assert!(tags.sync_ps.is_empty(), "compact: syncs");
+    let bytes = compact_format::write(&tags)
+        .unwrap_or_else(|e| panic!("compact: cannot write what was read: {e}"));
+    let back = compact_format::read(&bytes)
+        .unwrap_or_else(|e| panic!("compact: cannot read what was written: {e}"));
+    assert_eq!(back, tags, "compact: round trip");
 }
 
 /// The CSV reader. The round trip is exact: CSV holds every channel and time.

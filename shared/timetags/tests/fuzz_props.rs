@@ -25,7 +25,7 @@ use proptest::prelude::*;
 use proptest::sample::{select, Index};
 use proptest::strategy::{Union, ValueTree};
 use proptest::test_runner::{Config, RngSeed, TestRunner};
-use skyclock_timetags::{a1, csv, fuzz, native, ptu, ReadError, TimeTags};
+use skyclock_timetags::{a1, compact, csv, fuzz, native, ptu, ReadError, TimeTags};
 
 /// Cases per entry point: the six runs take a few seconds in the test profile.
 const CASES: u32 = 20_000;
@@ -39,15 +39,17 @@ enum Kind {
     Csv,
     Native,
     NativeRecording,
+    Compact,
 }
 
-const ALL_KINDS: [Kind; 6] = [
+const ALL_KINDS: [Kind; 7] = [
     Kind::A1,
     Kind::A1Legacy,
     Kind::Ptu,
     Kind::Csv,
     Kind::Native,
     Kind::NativeRecording,
+    Kind::Compact,
 ];
 
 /// One entry point, its reader's place in `common::read_with_every_reader`, and the writers
@@ -148,6 +150,18 @@ fn csv_entry_point() {
 }
 
 #[test]
+fn compact_entry_point() {
+    let tally = run(&Entry {
+        name: "compact",
+        check: fuzz::compact,
+        reader: 6,
+        own: &[Kind::Compact],
+        seed: 0x5EED_0C0A,
+    });
+    assert_reaches_decoders("compact", &tally);
+}
+
+#[test]
 fn ptu_entry_point() {
     let tally = run(&Entry {
         name: "ptu",
@@ -217,6 +231,7 @@ fn unmutated_files_pass_every_entry_point() {
         (Kind::Csv, &[2]),
         (Kind::Native, &[4, 5]),
         (Kind::NativeRecording, &[4, 5]),
+        (Kind::Compact, &[6]),
     ] {
         for _ in 0..50 {
             files.push((
@@ -240,6 +255,7 @@ fn unmutated_files_pass_every_entry_point() {
             fuzz::ptu,
             fuzz::native,
             fuzz::native_recovering,
+            fuzz::compact,
         ] {
             check(data);
         }
@@ -280,6 +296,7 @@ fn arbitrary() -> impl Strategy<Value = Vec<u8>> {
             native_magic,
             native_header,
             format!("{}\n", csv::HEADER).into_bytes(),
+            compact::MAGIC.to_vec(),
         ]
     };
     (select(prefixes()), vec(any::<u8>(), 0..300)).prop_map(|(mut prefix, rest)| {
@@ -349,6 +366,9 @@ fn file(kind: Kind) -> BoxedStrategy<Vec<u8>> {
             })
             .boxed(),
         Kind::NativeRecording => native_recording().boxed(),
+        Kind::Compact => tags(u8::MAX, u64::MAX)
+            .prop_map(|t| compact::write(&t).expect("no syncs"))
+            .boxed(),
     }
 }
 

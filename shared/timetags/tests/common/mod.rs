@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use skyclock_timetags::{a1, csv, native, ptu, ReadError, TimeTags};
+use skyclock_timetags::{a1, compact, csv, native, ptu, ReadError, TimeTags};
 
 /// The workspace's malformed-file corpus.
 pub fn corpus_dir() -> PathBuf {
@@ -19,6 +19,7 @@ pub fn read_with_every_reader(data: &[u8]) -> Vec<Result<TimeTags, ReadError>> {
         native::read(data),
         native::Recording::open(data, native::Recovery::LastCompleteChunk)
             .and_then(|r| r.to_time_tags()),
+        compact::read(data),
     ];
     for tags in results.iter().flatten() {
         for times in tags.channels.values() {

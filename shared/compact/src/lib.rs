@@ -335,46 +335,62 @@ pub fn decode(data: &[u8], out: &mut Vec<u64>) -> Result<(), CompactError> {
     Ok(())
 }
 
-/// Writes the values of a checked batch into `dst` (its `n` slots): the low bits of every value,
-/// then the high parts from the set bits of the high vector (which starts at word
-/// `high_start` of `body` and holds exactly `dst.len()` set bits). Returns whether the values
-/// came out sorted and at or above `base`. Runs the x86-64 build with BMI1 and BMI2 where the
-/// CPU has them (one-uop `blsr`, `tzcnt`, `shrx`, `shlx` in the two loops), else plainly.
+/// Writes the values of a checked batch into `dst` (its `n` slots): the low bits of every value
+/// (plus the base), then the high parts from the set bits of the high vector (which starts at
+/// word `high_start` of `body` and holds exactly `dst.len()` set bits), then the order check.
+/// Returns whether the values came out sorted and at or above `base` (a value that wrapped
+/// past 2^64 lands below the one before it, or below the base). Runs a build with BMI1, BMI2,
+/// POPCNT and AVX2 where the CPU has them (one-uop `blsr`, `tzcnt`, `shrx`, `shlx`; a vector
+/// order check), else the plain build of the same code.
 fn unpack(body: &[u8], high_start: usize, l: u32, base: u64, dst: &mut [u64]) -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("bmi1")
             && std::arch::is_x86_feature_detected!("bmi2")
+            && std::arch::is_x86_feature_detected!("avx2")
         {
-            // SAFETY: the CPU has BMI1 and BMI2 (checked just above), the only requirement of
-            // `unpack_bmi`'s target features; it is otherwise the safe `unpack_with`.
-            return unsafe { unpack_bmi(body, high_start, l, base, dst) };
+            // SAFETY: the CPU has BMI1, BMI2 and AVX2 (checked just above), the only
+            // requirement of `unpack_fast`'s target features; it is otherwise the safe
+            // `unpack_with`.
+            return unsafe { unpack_fast(body, high_start, l, base, dst) };
         }
     }
     unpack_with(body, high_start, l, base, dst)
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "bmi1,bmi2")]
-unsafe fn unpack_bmi(body: &[u8], high_start: usize, l: u32, base: u64, dst: &mut [u64]) -> bool {
+#[target_feature(enable = "bmi1,bmi2,avx2")]
+unsafe fn unpack_fast(body: &[u8], high_start: usize, l: u32, base: u64, dst: &mut [u64]) -> bool {
     unpack_with(body, high_start, l, base, dst)
 }
 
 #[inline(always)]
 fn unpack_with(body: &[u8], high_start: usize, l: u32, base: u64, dst: &mut [u64]) -> bool {
-    let n = dst.len();
     let mask = if l == 0 { 0 } else { u64::MAX >> (64 - l) };
     let lu = l as usize;
     let word = |i: usize| u64::from_le_bytes(body[8 * i..8 * i + 8].try_into().expect("8 bytes"));
     if l == 0 {
+        dst.fill(base);
     } else if l <= 56 {
-        // One unaligned 8-byte read holds every field (shift <= 7, 7 + 56 <= 63); a read past
-        // the low words lands in the high vector, which is at least 8 bytes when n > 0.
-        for (i, d) in dst.iter_mut().enumerate() {
-            let bit = i * lu;
-            let at = bit >> 3;
-            let w = u64::from_le_bytes(body[at..at + 8].try_into().expect("8 bytes"));
-            *d = (w >> (bit & 7)) & mask;
+        // Eight values span exactly L bytes, so within every group of eight the byte offsets
+        // and shifts repeat: one unaligned 8-byte read per value holds its field (shift <= 7,
+        // 7 + 56 <= 63). A read past the low words lands in the high vector, which is at least
+        // 8 bytes long when n > 0.
+        let shift: [u32; 8] = std::array::from_fn(|j| ((j * lu) & 7) as u32);
+        let at: [usize; 8] = std::array::from_fn(|j| (j * lu) >> 3);
+        let done = dst.len() / 8 * 8;
+        let mut groups = dst.chunks_exact_mut(8);
+        for (g, group) in groups.by_ref().enumerate() {
+            let bytes = &body[g * lu..g * lu + lu + 8];
+            for j in 0..8 {
+                let w = u64::from_le_bytes(bytes[at[j]..at[j] + 8].try_into().expect("8 bytes"));
+                group[j] = base.wrapping_add((w >> shift[j]) & mask);
+            }
+        }
+        for (k, d) in groups.into_remainder().iter_mut().enumerate() {
+            let bit = (done + k) * lu;
+            let w = u64::from_le_bytes(body[bit >> 3..(bit >> 3) + 8].try_into().expect("8 bytes"));
+            *d = base.wrapping_add((w >> (bit & 7)) & mask);
         }
     } else {
         for (i, d) in dst.iter_mut().enumerate() {
@@ -384,12 +400,10 @@ fn unpack_with(body: &[u8], high_start: usize, l: u32, base: u64, dst: &mut [u64
             if s + l > 64 {
                 v |= word(k + 1) << (64 - s);
             }
-            *d = v & mask;
+            *d = base.wrapping_add(v & mask);
         }
     }
     let mut i = 0usize;
-    let mut prev = base;
-    let mut down = false;
     let highs = &body[8 * high_start..];
     for (wi, chunk) in highs.chunks_exact(8).enumerate() {
         let mut w = u64::from_le_bytes(chunk.try_into().expect("8 bytes"));
@@ -398,15 +412,14 @@ fn unpack_with(body: &[u8], high_start: usize, l: u32, base: u64, dst: &mut [u64
             let p = first + w.trailing_zeros() as usize;
             w &= w.wrapping_sub(1);
             // i < n: the high vector holds exactly n set bits (checked by the caller).
-            let v = base.wrapping_add((((p - i) as u64) << l) | dst[i]);
-            down |= v < prev;
-            prev = v;
-            dst[i] = v;
+            dst[i] = dst[i].wrapping_add(((p - i) as u64) << l);
             i += 1;
         }
     }
-    debug_assert_eq!(i, n);
-    !down
+    debug_assert_eq!(i, dst.len());
+    // The order, without a branch per value, so that it vectorizes.
+    let down = dst.windows(2).fold(false, |down, w| down | (w[1] < w[0]));
+    !down && dst[0] >= base
 }
 
 /// The bits per timestamp of an exponential-gap (Poisson) stream of rate `rate_per_s` at

@@ -872,6 +872,13 @@ fn judge_timescale(
             Ok(()) => println!("figure: {}", png.display()),
             Err(e) => eprintln!("no figure {}: {e}", png.display()),
         }
+        carriers_figure(
+            path,
+            &ts,
+            points[0].time_s,
+            &format!("time scale, {a} - {b}"),
+            dir,
+        );
     }
     Ok(json!({
         "pairs": [{
@@ -888,6 +895,81 @@ fn judge_timescale(
         "sessions": plan,
         "nodes": ts["nodes"],
     }))
+}
+
+/// Draws which links carried the time scale (`timescale-links.png` in `dir`) from the
+/// `timescale-sessions.csv` beside its report: a row per link, ground links first (by station),
+/// then those between satellites, each session green where it locked and red where it was
+/// missed. Says why when it cannot.
+fn carriers_figure(report: &Path, ts: &Value, origin_s: f64, title: &str, dir: &Path) {
+    let csv = report.with_file_name("timescale-sessions.csv");
+    let Ok(text) = std::fs::read_to_string(&csv) else {
+        return;
+    };
+    let node_a = |link: &str| -> String {
+        ts["links"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .find(|l| l["link"] == link)
+            .and_then(|l| l["node_a"].as_str())
+            .unwrap_or("")
+            .to_owned()
+    };
+    // (group, link) -> the link's sessions, (start, end, locked).
+    type Sessions = Vec<(f64, f64, bool)>;
+    let mut rows: BTreeMap<(String, String), Sessions> = BTreeMap::new();
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let [link, _, start, end, _, locked] = f[..] else {
+            continue;
+        };
+        let (Ok(start), Ok(end), Ok(locked)) = (
+            start.parse::<f64>(),
+            end.parse::<f64>(),
+            locked.parse::<u64>(),
+        ) else {
+            continue;
+        };
+        let a = node_a(link);
+        let group = if a.split_once(':').is_some_and(|(m, k)| {
+            m.trim().parse::<u32>().is_ok() && k.trim().parse::<u32>().is_ok()
+        }) {
+            // `~` sorts after the ground groups; it is trimmed from the label.
+            "~between satellites".to_owned()
+        } else {
+            format!("ground, {a}")
+        };
+        rows.entry((group, link.to_owned())).or_default().push((
+            start - origin_s,
+            end - origin_s,
+            locked > 0,
+        ));
+    }
+    let rows: Vec<skyclock_plots::carriers::LinkRow> = rows
+        .into_iter()
+        .map(
+            |((group, link), sessions)| skyclock_plots::carriers::LinkRow {
+                link,
+                group: group.trim_start_matches('~').to_owned(),
+                sessions,
+            },
+        )
+        .collect();
+    let png = dir.join("timescale-links.png");
+    let x_desc = skyclock_plots::estimates::time_axis(origin_s);
+    let c = skyclock_plots::carriers::Carriers {
+        title,
+        x_desc: &x_desc,
+        rows: &rows,
+    };
+    match skyclock_plots::carriers::carriers_png(&png, &c) {
+        Ok(()) => println!(
+            "figure: {} (which links carried the time scale)",
+            png.display()
+        ),
+        Err(e) => eprintln!("no figure {}: {e}", png.display()),
+    }
 }
 
 /// The sync sessions of the link plan beside a time scale's report (`link-plan.toml`, as

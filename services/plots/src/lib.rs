@@ -8,6 +8,8 @@
 //!   and a figure that only says why there is nothing to plot.
 //! - [`estimates`]: the correlator's figure of one link, without the truth: the residual of the
 //!   delta estimates from the fitted clock model, and sigma, over time.
+//! - [`carriers`]: which links carried a time scale: a row per link, its sync sessions over
+//!   time, locked or missed.
 //! - [`truth_error`]: the run summary's figure of one link: the estimate's error against the
 //!   truth with its 1 and 3 sigma bands.
 //!
@@ -25,6 +27,7 @@
 
 use std::path::PathBuf;
 
+pub mod carriers;
 pub mod estimates;
 pub mod fonts;
 pub mod ticks;

@@ -29,7 +29,7 @@ use clap::Parser;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use skyclock_clocks::ClockSpec;
-use skyclock_ensemble::sessions::{MissedSession, Predicted, SessionBook, SESSION_MARGIN_S};
+use skyclock_ensemble::sessions::{ClosedSession, Predicted, SessionBook, SESSION_MARGIN_S};
 use skyclock_ensemble::{ClockPrior, ConsistencyParams, Ensemble, Gauge, Outcome, ProcessNoise};
 use skyclock_service::{iox, IdleWatch};
 use skyclock_wire::ports::{
@@ -96,7 +96,9 @@ struct Args {
     /// (estimates are stamped on B's clock, the plan in sim time).
     #[arg(long, default_value_t = SESSION_MARGIN_S)]
     session_margin_s: f64,
-    /// Directory of `timescale-nodes.csv`, `timescale-pair.csv` and `timescale-links.csv`.
+    /// Directory of `timescale-nodes.csv`, `timescale-pair.csv`, `timescale-links.csv` (flags
+    /// and missed sessions) and `timescale-sessions.csv` (every planned session of every link:
+    /// its estimates and locked estimates, which links carried the time scale when).
     #[arg(long)]
     out_dir: Option<PathBuf>,
     /// JSON report written at exit (per link: estimates, outcomes, flags; the final offsets).
@@ -128,9 +130,14 @@ struct ServedLink {
     flagged: Option<String>,
 }
 
-/// Writes and logs the sessions that ended without a locked estimate.
-fn report_missed(missed: Vec<MissedSession>, out: &mut Outputs) -> Result<()> {
-    for m in missed {
+/// Writes every closed session (`timescale-sessions.csv`: which links carried the time scale
+/// when), and logs those that ended without a locked estimate as events.
+fn report_missed(closed: Vec<ClosedSession>, out: &mut Outputs) -> Result<()> {
+    for m in closed {
+        out.session(&m)?;
+        if !m.missed() {
+            continue;
+        }
         let reason = format!(
             "session {} ({:.3} to {:.3} s) ended without a locked estimate ({} estimates)",
             m.index, m.start_s, m.end_s, m.estimates
@@ -639,6 +646,7 @@ struct Outputs {
     nodes: Option<BufWriter<File>>,
     pair: Option<BufWriter<File>>,
     links: Option<BufWriter<File>>,
+    sessions: Option<BufWriter<File>>,
 }
 
 impl Outputs {
@@ -648,6 +656,7 @@ impl Outputs {
                 nodes: None,
                 pair: None,
                 links: None,
+                sessions: None,
             });
         };
         std::fs::create_dir_all(dir).with_context(|| format!("create {}", dir.display()))?;
@@ -666,7 +675,22 @@ impl Outputs {
                 "t_s,node_a,node_b,offset_ps,sigma_ps,sub_ns",
             )?,
             links: open("timescale-links.csv", "t_s,link,event,reason")?,
+            sessions: open(
+                "timescale-sessions.csv",
+                "link,index,start_s,end_s,estimates,locked",
+            )?,
         })
+    }
+
+    fn session(&mut self, s: &ClosedSession) -> Result<()> {
+        if let Some(w) = &mut self.sessions {
+            writeln!(
+                w,
+                "{},{},{},{},{},{}",
+                s.link, s.index, s.start_s, s.end_s, s.estimates, s.locked
+            )?;
+        }
+        Ok(())
     }
 
     fn node(&mut self, t_s: f64, node: &str, offset_ps: f64, sigma_ps: f64) -> Result<()> {
@@ -708,9 +732,14 @@ impl Outputs {
     }
 
     fn flush(&mut self) -> Result<()> {
-        for w in [&mut self.nodes, &mut self.pair, &mut self.links]
-            .into_iter()
-            .flatten()
+        for w in [
+            &mut self.nodes,
+            &mut self.pair,
+            &mut self.links,
+            &mut self.sessions,
+        ]
+        .into_iter()
+        .flatten()
         {
             w.flush()?;
         }

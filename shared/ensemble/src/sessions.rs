@@ -9,7 +9,8 @@
 //!   [`SessionBook::margin_s`]) is counted as unplanned; it is still applied.
 //! - A planned session that ends without a locked estimate is **missed**: reported once, as
 //!   soon as the time scale has passed its end, so that a link that failed to lock is never
-//!   lost without a count.
+//!   lost without a count. Every closed session is returned, so that a caller can say which
+//!   links carried the time scale when.
 //!
 //! Times are sim time, s; an estimate's time is its reference time on B's clock, which the
 //! margin allows to differ from sim time.
@@ -47,9 +48,9 @@ pub enum Placement {
     NoPlan,
 }
 
-/// A planned session that ended without a locked estimate.
+/// A planned session that has ended (missed when `locked` is 0).
 #[derive(Debug, Clone, PartialEq)]
-pub struct MissedSession {
+pub struct ClosedSession {
     /// The link.
     pub link: String,
     /// The session's index among the link's sessions.
@@ -60,6 +61,15 @@ pub struct MissedSession {
     pub end_s: f64,
     /// Estimates of any status received in it.
     pub estimates: u64,
+    /// Locked estimates in it (not refused).
+    pub locked: u64,
+}
+
+impl ClosedSession {
+    /// Whether the session ended without a locked estimate.
+    pub fn missed(&self) -> bool {
+        self.locked == 0
+    }
 }
 
 /// One link's counts against its plan.
@@ -213,10 +223,11 @@ impl SessionBook {
     }
 
     /// Closes every session (of `link`, or of every link with `None`) that ended, with the
-    /// margin, before `t_s`, and returns those that had no locked estimate, each once.
-    /// `f64::INFINITY` closes them all (at the end of a run).
-    pub fn close_before(&mut self, link: Option<&str>, t_s: f64) -> Vec<MissedSession> {
-        let mut missed = Vec::new();
+    /// margin, before `t_s`, and returns them, each once, in order of their start; those
+    /// without a locked estimate are [`ClosedSession::missed`]. `f64::INFINITY` closes them
+    /// all (at the end of a run).
+    pub fn close_before(&mut self, link: Option<&str>, t_s: f64) -> Vec<ClosedSession> {
+        let mut closed = Vec::new();
         for (name, book) in &mut self.links {
             if link.is_some_and(|l| l != name) {
                 continue;
@@ -230,18 +241,19 @@ impl SessionBook {
                     book.counts.locked += 1;
                 } else {
                     book.counts.missed += 1;
-                    missed.push(MissedSession {
-                        link: name.clone(),
-                        index: s.index,
-                        start_s: start as f64 * 1e-9,
-                        end_s: s.end_s,
-                        estimates: s.estimates,
-                    });
                 }
+                closed.push(ClosedSession {
+                    link: name.clone(),
+                    index: s.index,
+                    start_s: start as f64 * 1e-9,
+                    end_s: s.end_s,
+                    estimates: s.estimates,
+                    locked: s.locked,
+                });
             }
         }
-        missed.sort_by(|a, b| a.start_s.total_cmp(&b.start_s));
-        missed
+        closed.sort_by(|a, b| a.start_s.total_cmp(&b.start_s));
+        closed
     }
 
     /// Forgets predicted states more than [`SessionBook::max_state_gap_s`] before `t_s`: no
@@ -282,12 +294,20 @@ mod tests {
         assert_eq!(b.estimate("other", 1.0, true).0, Placement::NoPlan);
         // Session 1 has ended (with the margin) by 113 s; session 2 has not.
         assert!(b.close_before(Some("other"), 113.0).is_empty());
-        let missed = b.close_before(Some("l"), 113.0);
-        assert_eq!(missed.len(), 1);
-        assert_eq!((missed[0].index, missed[0].estimates), (1, 1));
+        let closed = b.close_before(Some("l"), 113.0);
+        assert_eq!(closed.len(), 2);
+        assert_eq!(
+            (closed[0].index, closed[0].locked, closed[0].missed()),
+            (0, 2, false)
+        );
+        assert_eq!(
+            (closed[1].index, closed[1].estimates, closed[1].missed()),
+            (1, 1, true)
+        );
         assert!(b.close_before(None, 113.0).is_empty(), "reported once");
-        let missed = b.close_before(None, f64::INFINITY);
-        assert_eq!(missed.iter().map(|m| m.index).collect::<Vec<_>>(), [2]);
+        let closed = b.close_before(None, f64::INFINITY);
+        assert_eq!(closed.iter().map(|m| m.index).collect::<Vec<_>>(), [2]);
+        assert!(closed[0].missed());
         assert_eq!(
             b.counts("l"),
             LinkSessions {
@@ -319,7 +339,7 @@ mod tests {
         );
         assert_eq!(b.counts("l").not_visible, 1);
         // The refused estimate did not serve the session.
-        assert_eq!(b.close_before(None, f64::INFINITY).len(), 1);
+        assert!(b.close_before(None, f64::INFINITY)[0].missed());
         b.forget_states_before(20.0);
         assert_eq!(b.visibility("l", 11.5), Predicted::Unknown);
     }

@@ -342,6 +342,11 @@ fn between_sync_sessions_the_time_scale_holds_over_honestly() {
         .map(|e| (e["link"].clone(), e["t_s"].parse::<f64>().unwrap()))
         .collect();
     assert_eq!(missed.len(), 2, "{events:?}");
+    // Which links carried the time scale: every planned session, with its locked estimates.
+    let sessions = read_csv(&out.join("timescale-sessions.csv"));
+    assert_eq!(sessions.len(), 8, "{sessions:?}");
+    let unlocked = sessions.iter().filter(|r| r["locked"] == "0").count();
+    assert_eq!(unlocked, 2, "{sessions:?}");
     for (_, t_s) in &missed {
         assert!(
             (t_s - 16096.0).abs() < 1e-6,

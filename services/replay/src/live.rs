@@ -596,6 +596,14 @@ pub fn run(args: Args) -> Result<()> {
         if args.follow && !matches!(source, Source::Path(_)) {
             bail!("input {spec:?}: --follow reads files; this source is not one");
         }
+        if let Source::Path(p) = &source {
+            if args.restart && !args.follow && std::fs::metadata(p).is_ok_and(|m| m.is_file()) {
+                bail!(
+                    "input {spec:?}: --restart on a regular file would read it again and again; \
+                     --follow reads a file that grows"
+                );
+            }
+        }
         let mut outs = Vec::new();
         for slot in 0..2 {
             let channel = slot_channel(slot);

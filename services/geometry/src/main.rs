@@ -90,7 +90,9 @@ struct Args {
     /// Pacing: `real` or `max` (all states at once).
     #[arg(long, value_enum, default_value_t = Speed::Real)]
     speed: Speed,
-    /// Subscribers the link-state service must have before the first state.
+    /// Subscribers the link-state service must have before the first state (and the first
+    /// session: a subscriber of the session plan, such as the time scale, subscribes to it
+    /// before it subscribes to the link states).
     #[arg(long, default_value_t = 1)]
     expect_subscribers: usize,
     /// How long a send retries on a subscriber's full buffer before it discards the state for

@@ -308,16 +308,18 @@ fn run(args: Args) -> Result<()> {
             flagged: None,
         });
     }
-    // The ground segment's predictions: link states and the session plan.
+    // The ground segment's predictions: the session plan, then the link states. In that order:
+    // the geometry service starts publishing both once the link-state service has all its
+    // subscribers, so the session subscriber must exist by then.
+    let s_service =
+        open_message_service::<SessionMsg>(&node, &names::sessions(&run_id)?, &PubSubQos::SESSION)?;
+    let plan_sub = message_subscriber(&s_service, &PubSubQos::SESSION)?;
     let ls_service = open_message_service::<LinkStateMsg>(
         &node,
         &names::link_state(&run_id)?,
         &PubSubQos::LINK_STATE,
     )?;
     let states = message_subscriber(&ls_service, &PubSubQos::LINK_STATE)?;
-    let s_service =
-        open_message_service::<SessionMsg>(&node, &names::sessions(&run_id)?, &PubSubQos::SESSION)?;
-    let plan_sub = message_subscriber(&s_service, &PubSubQos::SESSION)?;
     if !(args.session_margin_s.is_finite() && args.session_margin_s >= 0.0) {
         bail!(
             "--session-margin-s {} must be >= 0 s",

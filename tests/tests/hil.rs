@@ -798,3 +798,50 @@ fn a_growing_file_is_followed_and_a_truncated_one_is_a_new_stream() {
     assert_eq!(epochs.len(), 2);
     assert!(run.leftovers().is_empty());
 }
+
+/// `--on-malformed stop` (issue 14): the ingest publishes the good tags it read, stops at the
+/// malformed record with its offset, writes its report and fails; a time within two batches of
+/// 2^64 ps is malformed too (no batch edge could follow it).
+#[test]
+fn a_malformed_record_stops_the_ingest_when_asked_and_it_fails_with_a_report() {
+    let link = "stp";
+    let mut run = Run::new("livestp", &[link], DEADLINE);
+    let file = run.dir.join("tags.csv");
+    std::fs::write(&file, "0,100\n0,x\n0,200\n1,18446744073709551615\n").unwrap();
+    let report = run.dir.join("ingest.json");
+    let args: Vec<String> = [
+        "--run-id",
+        &run.id,
+        "--live",
+        "--from",
+        "csv",
+        "--on-malformed",
+        "stop",
+        "--expect-subscribers",
+        "0",
+        "--report",
+        &report.display().to_string(),
+        &format!("{}={link}:a:0,1", file.display()),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let ingest = run.spawn("ingest", "skyclock-replay", &args);
+    let status = run.wait(ingest);
+    assert!(!status.success(), "the ingest must fail");
+    let log = std::fs::read_to_string(run.dir.join("ingest.log")).unwrap();
+    assert!(log.contains("bad CSV line 2 at byte 6"), "{log}");
+    assert!(log.contains("within two batches of 2^64"), "{log}");
+    let v = read_json(&report);
+    let inp = &v["inputs"][0];
+    assert_eq!(inp["malformed"], 2, "{inp}");
+    assert_eq!(inp["tags_published"], 2, "{inp}");
+    assert!(
+        inp["error"]
+            .as_str()
+            .unwrap()
+            .contains("--on-malformed stop"),
+        "{inp}"
+    );
+    assert!(run.leftovers().is_empty());
+}

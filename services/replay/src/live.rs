@@ -58,6 +58,9 @@ use crate::{
 const READ_BYTES: usize = 1 << 16;
 /// How often a blocked reader (follow mode, a TCP read) looks again, ms.
 const POLL_MS: u64 = 20;
+/// How long a stopping ingest still takes what its readers send, before it counts the rest as
+/// dropped.
+const STOP_DRAIN: Duration = Duration::from_millis(200);
 /// At most this many malformed records of an input are logged one by one; the rest are
 /// counted.
 const LOGGED_ERRORS: u64 = 20;
@@ -87,8 +90,8 @@ impl Source {
 
 /// What a reader thread tells the publisher.
 enum Msg {
-    /// A new stream began on the input: a new epoch.
-    Start { input: usize },
+    /// A new stream began on the input (its number, from 1): a new epoch.
+    Start { input: usize, stream: u64 },
     /// Detections, `(slot, time_ps)` with slot 0 local and 1 remote, in stream order, and
     /// when the read that brought them returned.
     Tags {
@@ -137,6 +140,9 @@ struct Reader {
     restart: bool,
     stop_on_malformed: bool,
     max_buffer_tags: u64,
+    /// The latest time a tag may have: two batches below 2^64 ps, so that its batch edges
+    /// exist.
+    max_time_ps: u64,
     in_flight: Arc<AtomicU64>,
     counts: Arc<Counts>,
     stop: Arc<AtomicBool>,
@@ -175,9 +181,12 @@ impl Reader {
                 }
                 (Source::Listen(_), None) => unreachable!("bound above"),
             };
-            self.counts.streams.fetch_add(1, Ordering::Relaxed);
+            let stream_no = self.counts.streams.fetch_add(1, Ordering::Relaxed) + 1;
             self.tx
-                .send(Msg::Start { input: self.input })
+                .send(Msg::Start {
+                    input: self.input,
+                    stream: stream_no,
+                })
                 .context("the publisher is gone")?;
             let end = self.one_stream(stream)?;
             self.tx
@@ -249,11 +258,12 @@ impl Reader {
             if let Err(e) = decoder.push(&buf[..n], &mut out, &mut errors) {
                 bail!("input {:?}: {e}; cannot decode this stream", self.spec);
             }
+            let mut stop_here = None;
             for e in &errors {
                 let k = self.counts.malformed.fetch_add(1, Ordering::Relaxed);
                 if self.stop_on_malformed {
-                    warn!(input = %self.spec, "malformed record, stopping (--on-malformed stop): {e}");
-                    return Ok(StreamEnd::Stop);
+                    stop_here.get_or_insert_with(|| e.to_string());
+                    continue;
                 }
                 if k < LOGGED_ERRORS {
                     warn!(input = %self.spec, "malformed record skipped: {e}");
@@ -263,6 +273,14 @@ impl Reader {
             }
             let mut tags = Vec::with_capacity(out.len());
             for &(channel, t) in &out {
+                if t > self.max_time_ps {
+                    // No batch edge can follow it within the u64 range.
+                    let k = self.counts.malformed.fetch_add(1, Ordering::Relaxed);
+                    if k < LOGGED_ERRORS {
+                        warn!(input = %self.spec, "a time of {t} ps on channel {channel} lies within two batches of 2^64 ps: dropped as malformed");
+                    }
+                    continue;
+                }
                 match self.channels.iter().position(|&c| c == channel) {
                     Some(slot) => tags.push((slot, t)),
                     None => {
@@ -277,7 +295,9 @@ impl Reader {
                 continue;
             }
             let n = tags.len() as u64;
-            if self.in_flight.load(Ordering::Relaxed) + n > self.max_buffer_tags {
+            let waiting = self.in_flight.load(Ordering::Relaxed);
+            // A read larger than the bound still goes through when nothing waits.
+            if waiting > 0 && waiting + n > self.max_buffer_tags {
                 let before = self
                     .counts
                     .dropped_buffer_full
@@ -301,6 +321,14 @@ impl Reader {
                     tags,
                 })
                 .context("the publisher is gone")?;
+            if let Some(e) = stop_here {
+                // Every input stops; the ingest fails with the reason.
+                self.stop.store(true, Ordering::Relaxed);
+                bail!(
+                    "input {:?}: malformed record, stopping (--on-malformed stop): {e}",
+                    self.spec
+                );
+            }
         }
         if let Err(e) = decoder.finish() {
             self.counts
@@ -476,10 +504,9 @@ impl Publisher<'_> {
 
     fn handle(&mut self, inputs: &mut [LiveInput], msg: Msg) -> Result<()> {
         match msg {
-            Msg::Start { input } => {
+            Msg::Start { input, stream } => {
                 let inp = &mut inputs[input];
-                let streams = inp.counts.streams.load(Ordering::Relaxed);
-                inp.epoch = epoch_for(streams, self.nonce, input as u32);
+                inp.epoch = epoch_for(stream, self.nonce, input as u32);
                 inp.next_edge = None;
                 inp.stream_ps = None;
                 for o in &mut inp.outs {
@@ -561,6 +588,11 @@ pub fn run(args: Args) -> Result<()> {
     }
     anyhow::ensure!(args.max_buffer_tags > 0, "--max-buffer-tags must be > 0");
     let batch_ps = (args.batch_ms * 1e9).round() as u64;
+    anyhow::ensure!(
+        (1..=u64::MAX / 4).contains(&batch_ps),
+        "--batch-ms {} ms is not a whole number of ps from 1 ps to 2^62 ps",
+        args.batch_ms
+    );
     let options = ReadOptions {
         a1: a1::Options {
             keep_flagged: args.keep_flagged_a1,
@@ -658,6 +690,7 @@ pub fn run(args: Args) -> Result<()> {
             restart: args.restart,
             stop_on_malformed: args.on_malformed == "stop",
             max_buffer_tags: args.max_buffer_tags,
+            max_time_ps: u64::MAX - 2 * batch_ps,
             in_flight: in_flight.clone(),
             counts,
             stop: stop.clone(),
@@ -731,18 +764,31 @@ pub fn run(args: Args) -> Result<()> {
         for inp in inputs.iter_mut().filter(|i| i.last_msg.elapsed() >= quiet) {
             p.flush(inp)?;
         }
-        if node.wait(Duration::ZERO).is_err() {
-            info!("termination requested: publishing what is pending, then stopping");
-            stopped = true;
+        let signalled = node.wait(Duration::ZERO).is_err();
+        if signalled || stop.load(Ordering::Relaxed) {
+            if signalled {
+                info!("termination requested: publishing what is pending, then stopping");
+                stopped = true;
+            }
             stop.store(true, Ordering::Relaxed);
-            while let Ok(msg) = rx.try_recv() {
+            // What the readers still send in a moment is published too; a reader blocked in a
+            // read is left behind, and what it holds is counted below.
+            let until = Instant::now() + STOP_DRAIN;
+            while let Ok(msg) = rx.recv_timeout(until.saturating_duration_since(Instant::now())) {
                 p.handle(&mut inputs, msg)?;
+                if inputs.iter().all(|i| i.done) {
+                    break;
+                }
             }
             for inp in &mut inputs {
                 p.flush(inp)?;
             }
             break;
         }
+    }
+    let dropped_at_stop = in_flight.load(Ordering::Relaxed);
+    if dropped_at_stop > 0 {
+        warn!("{dropped_at_stop} tags read but not published when the ingest stopped (dropped, counted)");
     }
     if let Some(w) = &mut p.log {
         w.flush()?;
@@ -798,6 +844,7 @@ pub fn run(args: Args) -> Result<()> {
             "wall_s": started.elapsed().as_secs_f64(),
             "stopped_by_signal": stopped,
             "discards": discards.get(),
+            "dropped_at_stop": dropped_at_stop,
             "inputs": per_input,
             "latency_arrival_to_publish_ns": percentiles_json(&lat),
         });

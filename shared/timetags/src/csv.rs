@@ -44,6 +44,11 @@ pub(crate) struct Lines {
 }
 
 impl Lines {
+    /// The number of the next line, from 1.
+    pub(crate) fn next_line(&self) -> usize {
+        self.line + 1
+    }
+
     /// Parses one line without its `\n` (starting at byte `offset`): a detection, or `None`
     /// for a blank line or the header.
     pub(crate) fn parse(

@@ -85,6 +85,11 @@ pub struct StreamDecoder {
 
 /// Index of the sync input in [`StreamDecoder::last_ps`].
 const SYNC_SLOT: usize = 256;
+/// The longest PTU header the decoder waits for, bytes: a longer one (or a length field that
+/// announces one) is refused instead of buffered without bound.
+pub const MAX_HEADER_BYTES: usize = 16 << 20;
+/// The longest CSV line, bytes: a stream that sends more without a newline is refused.
+pub const MAX_LINE_BYTES: usize = 1 << 20;
 
 impl StreamDecoder {
     /// A decoder at the start of a stream.
@@ -117,7 +122,8 @@ impl StreamDecoder {
     /// Feeds the next bytes of the stream. Every complete record is decoded: detections go to
     /// `out` as `(channel, time_ps)` in stream order, and each malformed record is skipped, its
     /// error (with its stream offset) pushed to `errors`. Fails only on a PTU header that
-    /// cannot be read, after which the stream cannot be decoded.
+    /// cannot be read or is longer than [`MAX_HEADER_BYTES`], or a CSV line longer than
+    /// [`MAX_LINE_BYTES`], after which the stream cannot be decoded.
     pub fn push(
         &mut self,
         bytes: &[u8],
@@ -132,7 +138,23 @@ impl StreamDecoder {
         };
         self.pending.drain(..used);
         self.base += used as u64;
-        Ok(())
+        // What still waits is one partial record; bounded, so that a stream that is not what
+        // it claims cannot grow the buffer without limit.
+        match self.format {
+            StreamFormat::Ptu if self.t2.is_none() && self.pending.len() > MAX_HEADER_BYTES => {
+                Err(ReadError::BadTagValue {
+                    offset: self.base as usize,
+                    tag: "Header_End",
+                    expected: "the end of the header within 16 MiB",
+                })
+            }
+            StreamFormat::Csv if self.pending.len() > MAX_LINE_BYTES => Err(ReadError::BadLine {
+                offset: self.base as usize,
+                line: self.lines.next_line(),
+                expected: "a newline within 1 MiB",
+            }),
+            _ => Ok(()),
+        }
     }
 
     /// The stream has ended: fine at a record boundary; otherwise the incomplete record (or
@@ -374,6 +396,41 @@ mod tests {
                 offset: bytes.len() - 4,
                 expected: "a 4-byte T2 record"
             }
+        );
+        // A CSV stream without a newline, or a PTU header that never ends, is refused.
+        let mut d = StreamDecoder::new(StreamFormat::Csv, ReadOptions::default());
+        let long = vec![b'1'; MAX_LINE_BYTES + 1];
+        let e = d.push(&long, &mut out, &mut errors).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ReadError::BadLine {
+                    offset: 0,
+                    line: 1,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        let mut d = StreamDecoder::new(StreamFormat::Ptu, ReadOptions::default());
+        let mut header = bytes[..16].to_vec();
+        let mut tag = [0u8; 48];
+        tag[..3].copy_from_slice(b"Pad");
+        tag[32..36].copy_from_slice(&(-1i32).to_le_bytes());
+        tag[36..40].copy_from_slice(&0xFFFF_0008u32.to_le_bytes());
+        while header.len() <= MAX_HEADER_BYTES {
+            header.extend_from_slice(&tag);
+        }
+        let e = d.push(&header, &mut out, &mut errors).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ReadError::BadTagValue {
+                    tag: "Header_End",
+                    ..
+                }
+            ),
+            "{e}"
         );
         // A header that is not PTU stops the decoder.
         let mut d = StreamDecoder::new(StreamFormat::Ptu, ReadOptions::default());

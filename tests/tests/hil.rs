@@ -475,18 +475,13 @@ fn a_live_stream_through_a_named_pipe_gives_the_estimates_of_its_file() {
     }
     let report = out.join("ingest.json");
     let hgrm = out.join("ingest-latency.hgrm");
-    let mut args: Vec<String> = ["--run-id", &run.id, "--live", "--from", "a1"]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-    args.extend([
-        "--report".into(),
-        report.display().to_string(),
-        "--latency-hgrm".into(),
-        hgrm.display().to_string(),
-    ]);
-    args.extend(inputs);
-    let ingest = run.spawn("ingest", "skyclock-replay", &args);
+    let hgrm_path = hgrm.display().to_string();
+    let ingest = spawn_ingest(
+        &mut run,
+        &report,
+        &["--from", "a1", "--latency-hgrm", &hgrm_path],
+        &inputs,
+    );
     // The generator: a separate process writing each file into its pipe in reads of 4 093
     // bytes, one every millisecond (about 4 MB/s per party: the link's 2.4e5 tags/s need
     // 1.9 MB/s), both parties interleaved.
@@ -565,6 +560,16 @@ fn spawn_correlator(run: &mut Run, link: &str, extra: &[&str]) -> (usize, std::p
     (run.spawn("correlator", "skyclock-correlator", &corr), out)
 }
 
+/// Spawns the live ingest (`skyclock-replay --live`) of `inputs` in `run` with `flags`,
+/// writing its report to `report`.
+fn spawn_ingest(run: &mut Run, report: &Path, flags: &[&str], inputs: &[String]) -> usize {
+    let mut args: Vec<String> = vec!["--run-id".into(), run.id.clone(), "--live".into()];
+    args.extend(flags.iter().map(|s| s.to_string()));
+    args.extend(["--report".into(), report.display().to_string()]);
+    args.extend(inputs.iter().cloned());
+    run.spawn("ingest", "skyclock-replay", &args)
+}
+
 /// A free TCP port on the loopback: bound, read, and released for the ingest.
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -598,27 +603,22 @@ fn a_live_stream_that_breaks_and_restarts_is_counted_and_starts_a_new_epoch() {
     let port = free_port();
     let report = run.dir.join("ingest.json");
     let log = run.dir.join("published.csv");
-    let args: Vec<String> = [
-        "--run-id",
-        &run.id,
-        "--live",
-        "--restart",
-        "--from",
-        "csv",
-        "--expect-subscribers",
-        "0",
-        "--quiet-ms",
-        "20",
-        "--report",
-        &report.display().to_string(),
-        "--publish-log",
-        &log.display().to_string(),
-        &format!("listen:127.0.0.1:{port}={link}:a:0,1"),
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    let ingest = run.spawn("ingest", "skyclock-replay", &args);
+    let ingest = spawn_ingest(
+        &mut run,
+        &report,
+        &[
+            "--restart",
+            "--from",
+            "csv",
+            "--expect-subscribers",
+            "0",
+            "--quiet-ms",
+            "20",
+            "--publish-log",
+            &log.display().to_string(),
+        ],
+        &[format!("listen:127.0.0.1:{port}={link}:a:0,1")],
+    );
     let connect = || connect(port);
     // Stream 1: 3 good lines, a malformed one (byte 35), one more good, then a line cut at
     // byte 46.
@@ -680,22 +680,12 @@ fn a_live_ingest_behind_a_stopped_correlator_buffers_to_its_bound_and_counts_the
     let (c, _) = spawn_correlator(&mut run, link, &["--idle-grace-s", "2"]);
     let port = free_port();
     let report = run.dir.join("ingest.json");
-    let args: Vec<String> = [
-        "--run-id",
-        &run.id,
-        "--live",
-        "--from",
-        "csv",
-        "--max-buffer-tags",
-        "20000",
-        "--report",
-        &report.display().to_string(),
-        &format!("listen:127.0.0.1:{port}={link}:a:0,1"),
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    let ingest = run.spawn("ingest", "skyclock-replay", &args);
+    let ingest = spawn_ingest(
+        &mut run,
+        &report,
+        &["--from", "csv", "--max-buffer-tags", "20000"],
+        &[format!("listen:127.0.0.1:{port}={link}:a:0,1")],
+    );
     let mut stream = connect(port);
     run.signal(c, libc::SIGSTOP);
     // 200 000 tags 10 us apart on two channels: 2 s of the tagger's time, 200 batches.
@@ -738,27 +728,22 @@ fn a_growing_file_is_followed_and_a_truncated_one_is_a_new_stream() {
     std::fs::write(&file, "channel,timestamp_ps\n0,1000\n1,20").unwrap();
     let report = run.dir.join("ingest.json");
     let log = run.dir.join("published.csv");
-    let args: Vec<String> = [
-        "--run-id",
-        &run.id,
-        "--live",
-        "--follow",
-        "--from",
-        "csv",
-        "--expect-subscribers",
-        "0",
-        "--quiet-ms",
-        "20",
-        "--report",
-        &report.display().to_string(),
-        "--publish-log",
-        &log.display().to_string(),
-        &format!("{}={link}:a:0,1", file.display()),
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    let ingest = run.spawn("ingest", "skyclock-replay", &args);
+    let ingest = spawn_ingest(
+        &mut run,
+        &report,
+        &[
+            "--follow",
+            "--from",
+            "csv",
+            "--expect-subscribers",
+            "0",
+            "--quiet-ms",
+            "20",
+            "--publish-log",
+            &log.display().to_string(),
+        ],
+        &[format!("{}={link}:a:0,1", file.display())],
+    );
     let published = |log: &Path| -> usize {
         if !log.exists() {
             return 0;
@@ -809,24 +794,19 @@ fn a_malformed_record_stops_the_ingest_when_asked_and_it_fails_with_a_report() {
     let file = run.dir.join("tags.csv");
     std::fs::write(&file, "0,100\n0,x\n0,200\n1,18446744073709551615\n").unwrap();
     let report = run.dir.join("ingest.json");
-    let args: Vec<String> = [
-        "--run-id",
-        &run.id,
-        "--live",
-        "--from",
-        "csv",
-        "--on-malformed",
-        "stop",
-        "--expect-subscribers",
-        "0",
-        "--report",
-        &report.display().to_string(),
-        &format!("{}={link}:a:0,1", file.display()),
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    let ingest = run.spawn("ingest", "skyclock-replay", &args);
+    let ingest = spawn_ingest(
+        &mut run,
+        &report,
+        &[
+            "--from",
+            "csv",
+            "--on-malformed",
+            "stop",
+            "--expect-subscribers",
+            "0",
+        ],
+        &[format!("{}={link}:a:0,1", file.display())],
+    );
     let status = run.wait(ingest);
     assert!(!status.success(), "the ingest must fail");
     let log = std::fs::read_to_string(run.dir.join("ingest.log")).unwrap();

@@ -42,10 +42,10 @@ use skyclock_service::iox;
 use skyclock_timetags::stream::{StreamDecoder, StreamFormat};
 use skyclock_timetags::{a1, ReadOptions};
 use skyclock_wire::ports::{
-    batch_publisher, create_node, open_batch_service, open_wakeup_service, publish_batch,
-    wait_for_subscribers, BatchPublisher, BatchService, DiscardCounter, Ipc,
+    create_node, open_batch_stream, publish_batch, wait_for_subscribers, BatchPublisher,
+    BatchService, BatchStream, DiscardCounter, Ipc,
 };
-use skyclock_wire::qos::{EventQos, PubSubQos};
+use skyclock_wire::qos::PubSubQos;
 use skyclock_wire::{names, split_span, BatchHeader, Channel, LinkId, Party, RunId};
 use tracing::{info, warn};
 
@@ -640,12 +640,11 @@ pub fn run(args: Args) -> Result<()> {
         for slot in 0..2 {
             let channel = slot_channel(slot);
             let name = names::batch(&run_id, &link, party, channel)?;
-            let service = open_batch_service(&node, &name, &PubSubQos::BATCH)?;
-            let publisher = batch_publisher(&service, &PubSubQos::BATCH, deadline, &discards)?;
-            let notifier = open_wakeup_service(&node, &name, &EventQos::WAKEUP)?
-                .notifier_builder()
-                .create()
-                .map_err(iox("create notifier"))?;
+            let BatchStream {
+                service,
+                publisher,
+                notifier,
+            } = open_batch_stream(&node, &name, &PubSubQos::BATCH, deadline, &discards)?;
             outs.push(Out {
                 channel,
                 service,

@@ -41,9 +41,9 @@ use skyclock_service::{iox, linger, sleep_until, LingerEnd};
 use skyclock_timetags::native::{self, ChunkKind, LinkStateRecord, Recording, Recovery};
 use skyclock_timetags::{a1, Format, ReadOptions, TimeTags, FORMAT_HELP};
 use skyclock_wire::ports::{
-    batch_publisher, create_node, message_publisher, open_batch_service, open_message_service,
-    open_wakeup_service, publish_batch, wait_for_subscribers, BatchPublisher, BatchService,
-    DiscardCounter, Ipc,
+    create_node, message_publisher, open_batch_stream, open_message_service, open_wakeup_service,
+    publish_batch, wait_for_subscribers, BatchPublisher, BatchService, BatchStream, DiscardCounter,
+    Ipc,
 };
 use skyclock_wire::qos::{EventQos, PubSubQos};
 use skyclock_wire::{names, BatchHeader, Channel, LinkId, LinkStateMsg, Party, RunId};
@@ -663,12 +663,11 @@ fn run(args: Args) -> Result<()> {
                 continue;
             }
             let name = names::batch(&run_id, &inp.link, inp.party, channel)?;
-            let service = open_batch_service(&node, &name, &PubSubQos::BATCH)?;
-            let publisher = batch_publisher(&service, &PubSubQos::BATCH, deadline, &discards)?;
-            let notifier = open_wakeup_service(&node, &name, &EventQos::WAKEUP)?
-                .notifier_builder()
-                .create()
-                .map_err(iox("create notifier"))?;
+            let BatchStream {
+                service,
+                publisher,
+                notifier,
+            } = open_batch_stream(&node, &name, &PubSubQos::BATCH, deadline, &discards)?;
             ports.push(Port {
                 link: inp.link,
                 party: inp.party,

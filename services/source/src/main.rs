@@ -19,11 +19,10 @@ use iceoryx2::prelude::*;
 use skyclock_photons::{truth_at, Batch, Emulator, LinkConfig, Side};
 use skyclock_service::{read_delays, sleep_until};
 use skyclock_wire::ports::{
-    batch_publisher, create_node, message_publisher, open_batch_service, open_message_service,
-    open_wakeup_service, publish_batch, wait_for_subscribers, BatchPublisher, BatchService,
-    DiscardCounter, Ipc,
+    create_node, message_publisher, open_batch_stream, open_message_service, publish_batch,
+    wait_for_subscribers, BatchPublisher, BatchService, BatchStream, DiscardCounter, Ipc,
 };
-use skyclock_wire::qos::{EventQos, PubSubQos};
+use skyclock_wire::qos::PubSubQos;
 use skyclock_wire::{names, split_span, BatchHeader, Channel, LinkId, Party, RunId, TruthMsg};
 use skyclock_world::plan::{Plan, PlanParams, Session};
 use skyclock_world::schedule::{link_sessions, run_schedule, PlanFile, SessionSource};
@@ -303,12 +302,11 @@ fn run(args: Args) -> Result<()> {
         let mut streams = Vec::new();
         for channel in [Channel::Local, Channel::Remote] {
             let name = names::batch(&run_id, &link_id, party, channel)?;
-            let service = open_batch_service(&node, &name, &qos)?;
-            let publisher = batch_publisher(&service, &qos, deadline, &discards)?;
-            let notifier = open_wakeup_service(&node, &name, &EventQos::WAKEUP)?
-                .notifier_builder()
-                .create()
-                .map_err(|e| anyhow::anyhow!("create notifier for {name}: {e:?}"))?;
+            let BatchStream {
+                service,
+                publisher,
+                notifier,
+            } = open_batch_stream(&node, &name, &qos, deadline, &discards)?;
             streams.push(Stream {
                 channel,
                 service,

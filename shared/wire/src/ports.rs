@@ -103,6 +103,41 @@ pub fn open_wakeup_service(
         .map_err(|e| PortError::iceoryx("open or create event service", name, e))
 }
 
+/// A batch stream's publishing side: its service, its publisher and the notifier of its
+/// wake-up service of the same name, as every producer of batches (the sources, the replay,
+/// the live ingest) opens them.
+pub struct BatchStream {
+    /// The batch service.
+    pub service: BatchService,
+    /// Its publisher (deadline backpressure, see [`batch_publisher`]).
+    pub publisher: BatchPublisher,
+    /// The notifier that wakes its subscribers.
+    pub notifier: iceoryx2::port::notifier::Notifier<Ipc>,
+}
+
+/// Opens the batch stream `name` for publishing: [`open_batch_service`] with `qos`,
+/// [`batch_publisher`] with `deadline` and `discards`, and a notifier of the wake-up service
+/// `name` ([`EventQos::WAKEUP`]).
+pub fn open_batch_stream(
+    node: &Node<Ipc>,
+    name: &str,
+    qos: &PubSubQos,
+    deadline: Duration,
+    discards: &DiscardCounter,
+) -> Result<BatchStream, PortError> {
+    let service = open_batch_service(node, name, qos)?;
+    let publisher = batch_publisher(&service, qos, deadline, discards)?;
+    let notifier = open_wakeup_service(node, name, &EventQos::WAKEUP)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| PortError::iceoryx("create notifier", name, e))?;
+    Ok(BatchStream {
+        service,
+        publisher,
+        notifier,
+    })
+}
+
 /// Counts the samples a publisher discarded for a subscriber whose buffer stayed full past the
 /// backpressure deadline. Clones share the count.
 #[derive(Clone, Debug, Default)]

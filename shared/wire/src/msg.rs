@@ -162,6 +162,50 @@ pub struct SessionMsg {
     pub count: u32,
 }
 
+/// The user header of a compact batch, the form of a batch stream that `skyclock-bridge`
+/// carries between hosts; the payload is a `[u8]` slice holding one `skyclock-compact` batch
+/// (magic `SKZ1`) of `batch.count` timestamps, or nothing for an end-of-stream marker.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("skyclock.CompactBatchHeader.v1")]
+#[repr(C)]
+pub struct CompactBatchHeader {
+    /// The raw batch's header, unchanged (its `publish_time_ns` is the source host's).
+    pub batch: BatchHeader,
+    /// When the exporting bridge sent the compact batch, ns on `CLOCK_REALTIME` of its host
+    /// (a one-way latency where the hosts share a clock, as network namespaces do).
+    pub sent_realtime_ns: u64,
+    /// Batches of this stream the exporting bridge has sent so far in this epoch, this one
+    /// included; an end-of-stream marker carries the stream's total.
+    pub sent: u64,
+    /// [`CompactKind`] code.
+    pub kind: u8,
+    /// Explicit padding; always zero.
+    pub reserved_0: [u8; 7],
+}
+
+code_enum!(
+    /// What a compact batch sample carries ([`CompactBatchHeader::kind`]).
+    CompactKind, "compact batch kind" {
+        /// `batch` (0): a batch, its timestamps compact-encoded in the payload.
+        Batch = 0, "batch";
+        /// `end` (1): the stream's producer has finished; empty payload.
+        End = 1, "end";
+    }
+);
+
+/// The beacon an importing `skyclock-bridge` publishes, every 100 ms, for each party whose
+/// streams it imports: the exporting bridge on the party's host starts reading the party's
+/// streams once one has crossed, so that no batch is sent before the far side listens.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("skyclock.BridgeBeaconMsg.v1")]
+#[repr(C)]
+pub struct BridgeBeaconMsg {
+    /// The importing bridge's start time, ns on `CLOCK_REALTIME` (a new value per start).
+    pub epoch: u64,
+    /// The beacon's number within the epoch, from 0.
+    pub sequence: u64,
+}
+
 code_enum!(
     /// The state of the correlator for one interval, as carried in
     /// [`SyncEstimateMsg::status`].
@@ -442,6 +486,11 @@ mod tests {
         );
         assert_eq!(core::mem::size_of::<TruthMsg>(), 32 + 6 * 8);
         assert_eq!(core::mem::size_of::<SessionMsg>(), 32 + 2 * 8 + 2 * 4);
+        assert_eq!(
+            core::mem::size_of::<CompactBatchHeader>(),
+            core::mem::size_of::<BatchHeader>() + 2 * 8 + 8
+        );
+        assert_eq!(core::mem::size_of::<BridgeBeaconMsg>(), 16);
         assert_eq!(core::mem::size_of::<TimescaleMsg>(), 8 + 2 * 32 + 3 * 8 + 8);
     }
 

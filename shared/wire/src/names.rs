@@ -47,6 +47,41 @@ pub fn batch(
     ))
 }
 
+/// The name of the compact (bridged) form of a batch stream, which `skyclock-bridge` carries
+/// between hosts ([`crate::CompactBatchHeader`] over a `[u8]` slice):
+/// `skyclock/<run>/bridge/<link>/<party>/<channel>`.
+pub fn compact_batch(
+    run: &RunId,
+    link: &LinkId,
+    party: Party,
+    channel: Channel,
+) -> Result<String, NameError> {
+    Ok(format!(
+        "{PREFIX}/{}/bridge/{}/{}/{}",
+        id_str("run id", run.as_str())?,
+        id_str("link id", link.as_str())?,
+        party.name(),
+        channel.name()
+    ))
+}
+
+/// The name of the readiness beacon of an importing bridge for one party of one link
+/// ([`crate::BridgeBeaconMsg`]): `skyclock/<run>/bridge/<link>/<party>/ready`. The exporting
+/// bridge starts reading the party's streams once a beacon has crossed.
+pub fn bridge_beacon(run: &RunId, link: &LinkId, party: Party) -> Result<String, NameError> {
+    Ok(format!(
+        "{PREFIX}/{}/bridge/{}/{}/ready",
+        id_str("run id", run.as_str())?,
+        id_str("link id", link.as_str())?,
+        party.name(),
+    ))
+}
+
+/// The prefix of every service a run's bridges carry between hosts: `skyclock/<run>/bridge/`.
+pub fn bridge_prefix(run: &RunId) -> Result<String, NameError> {
+    Ok(format!("{PREFIX}/{}/bridge/", id_str("run id", run.as_str())?))
+}
+
 /// The name of the link-state service of a run (all links on one service):
 /// `skyclock/<run>/link-state`.
 pub fn link_state(run: &RunId) -> Result<String, NameError> {

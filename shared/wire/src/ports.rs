@@ -17,7 +17,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
 use crate::error::PortError;
-use crate::msg::{BatchHeader, LinkStateQuery, LinkStateReply};
+use crate::msg::{BatchHeader, CompactBatchHeader, LinkStateQuery, LinkStateReply};
 use crate::names::service_name;
 use crate::qos::{EventQos, PubSubQos, RequestResponseQos};
 
@@ -29,6 +29,9 @@ pub type BatchService = publish_subscribe::PortFactory<Ipc, [u64], BatchHeader>;
 pub type BatchPublisher = Publisher<Ipc, [u64], BatchHeader>;
 /// A subscriber of timestamp batches.
 pub type BatchSubscriber = Subscriber<Ipc, [u64], BatchHeader>;
+/// A compact batch service: one `skyclock-compact` batch as a `[u8]` slice with a
+/// [`CompactBatchHeader`] (what `skyclock-bridge` carries between hosts).
+pub type CompactService = publish_subscribe::PortFactory<Ipc, [u8], CompactBatchHeader>;
 /// A service of fixed-size messages (link states, estimates, truth).
 pub type MessageService<T> = publish_subscribe::PortFactory<Ipc, T, ()>;
 /// The event service that accompanies a publish-subscribe service, for WaitSet wake-ups.
@@ -54,9 +57,36 @@ pub fn open_batch_service(
     name: &str,
     qos: &PubSubQos,
 ) -> Result<BatchService, PortError> {
-    node.service_builder(&service_name(name)?)
-        .publish_subscribe::<[u64]>()
-        .user_header::<BatchHeader>()
+    open_slice_service::<u64, BatchHeader>(node, &service_name(name)?, qos)
+        .map_err(|e| PortError::iceoryx("open or create batch service", name, e))
+}
+
+/// Opens, or creates, the compact batch service `name` (what `skyclock-bridge` carries
+/// between hosts) with `qos` (normally [`PubSubQos::COMPACT`]).
+pub fn open_compact_service(
+    node: &Node<Ipc>,
+    name: &str,
+    qos: &PubSubQos,
+) -> Result<CompactService, PortError> {
+    open_slice_service::<u8, CompactBatchHeader>(node, &service_name(name)?, qos)
+        .map_err(|e| PortError::iceoryx("open or create compact batch service", name, e))
+}
+
+fn open_slice_service<T, H>(
+    node: &Node<Ipc>,
+    name: &ServiceName,
+    qos: &PubSubQos,
+) -> Result<
+    publish_subscribe::PortFactory<Ipc, [T], H>,
+    iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError,
+>
+where
+    T: Debug + ZeroCopySend + 'static,
+    H: Debug + ZeroCopySend + 'static,
+{
+    node.service_builder(name)
+        .publish_subscribe::<[T]>()
+        .user_header::<H>()
         .subscriber_max_buffer_size(qos.subscriber_buffer)
         .subscriber_max_borrowed_samples(qos.subscriber_max_borrowed)
         .history_size(qos.history)
@@ -65,7 +95,6 @@ pub fn open_batch_service(
         .max_nodes(qos.max_nodes)
         .enable_safe_overflow(qos.safe_overflow)
         .open_or_create()
-        .map_err(|e| PortError::iceoryx("open or create batch service", name, e))
 }
 
 /// Opens, or creates, the service `name` of fixed-size messages `T` with `qos`.

@@ -52,6 +52,13 @@ pub const BATCH_PUBLISHER_MAX_LOANED: usize = 2;
 /// `ExceedsMaxLoanSize` rather than growing the segment behind the footprint's back.
 pub const BATCH_MAX_SLICE_LEN: usize = 65_536;
 
+/// Subscriber buffer of a compact (bridged) batch stream, in batches: four of the iceoryx2
+/// link's 64-frame receive inboxes.
+pub const COMPACT_SUBSCRIBER_BUFFER: usize = 256;
+/// The compact batch slice a bridge first loans, bytes; larger batches grow the segment in
+/// powers of two (a default 10 ms batch of 50 000 timestamps takes about 120 KiB).
+pub const COMPACT_INITIAL_SLICE_BYTES: usize = 1 << 18;
+
 /// Subscriber buffer of the link-state service, in states: 64 links at a 1 s step with a 4 s
 /// lead.
 pub const LINK_STATE_SUBSCRIBER_BUFFER: usize = 256;
@@ -160,6 +167,34 @@ impl PubSubQos {
         subscriber_buffer: ESTIMATE_SUBSCRIBER_BUFFER,
         max_subscribers: SMALL_MAX_SUBSCRIBERS,
         ..PubSubQos::LINK_STATE
+    };
+
+    /// The compact form of a batch stream, which `skyclock-bridge` hands to the iceoryx2 link
+    /// on one host and takes from it on the other ([`crate::CompactBatchHeader`] over `[u8]`).
+    ///
+    /// The one service with **safe overflow on**, on purpose: the link's publisher runs in the
+    /// bridge's single thread, so backpressure there would stall the thread that drains it.
+    /// The buffer holds four of the link's 64-frame inboxes, the bridge drains it after every
+    /// propagation, and a batch lost to overflow is still counted, by its sequence number.
+    pub const COMPACT: PubSubQos = PubSubQos {
+        subscriber_buffer: COMPACT_SUBSCRIBER_BUFFER,
+        subscriber_max_borrowed: 2,
+        max_publishers: 3,
+        max_subscribers: 4,
+        max_nodes: 6,
+        history: HISTORY,
+        safe_overflow: true,
+        publisher_max_loaned: 2,
+        max_slice_len: COMPACT_INITIAL_SLICE_BYTES,
+    };
+
+    /// The readiness beacon of an importing bridge ([`crate::BridgeBeaconMsg`]): a beacon
+    /// superseded by the next one 100 ms later, so safe overflow on; losing one costs nothing.
+    pub const BRIDGE_BEACON: PubSubQos = PubSubQos {
+        subscriber_buffer: 4,
+        max_subscribers: 4,
+        safe_overflow: true,
+        ..PubSubQos::ESTIMATE
     };
 
     /// A truth service.

@@ -25,16 +25,21 @@
 //! - **Ends.** When a source ends, its exporting bridge sends an end marker with the stream's
 //!   batch count; the importing bridge then closes the raw stream, so that the correlator's
 //!   `--exit-when-idle` sees the producer go as on one host.
-//! - **Loss.** zenoh carries the frames reliably over TCP, but the link's receive inbox holds 64
-//!   frames and drops arrivals beyond that, and zenoh drops under congestion. There is no
-//!   backpressure across hosts: a stream paced at `--speed real` keeps up, one at `--speed max`
-//!   may lose batches. Every loss is counted by sequence number, here and at the correlator.
+//! - **Loss.** zenoh carries the frames reliably over TCP and blocks rather than drops on a
+//!   full transmit queue, but the link's receive inbox on the far host holds 64 frames per
+//!   stream and drops arrivals beyond that (with only a warning in iceoryx2's log): there is no
+//!   backpressure from the far host's consumers. A stream paced at `--speed real` keeps up; one
+//!   at `--speed max` may lose batches. Every loss is counted by sequence number, here and at
+//!   the correlator.
 //! - **Geometry.** Request-response does not cross the link in 0.10, so every host that needs
 //!   predictions runs its own `skyclock-geometry` from the same scenario: it is deterministic,
 //!   so every host predicts the same states, and no prediction waits for a round trip.
 //!
 //! The zenoh session is explicit: peer mode, multicast and gossip scouting off, TCP endpoints
-//! given with `--listen` and `--connect` (or a whole configuration with `--zenoh-config`).
+//! given with `--listen` and `--connect` (or a whole configuration with `--zenoh-config`), and
+//! congestion control `block` for the bridge's puts instead of zenoh's default `drop`, so that
+//! a slow network backpressures the exporting bridge, and through it the source, instead of
+//! dropping batches.
 
 mod carry;
 
@@ -171,6 +176,13 @@ fn zenoh_config(args: &Args) -> Result<zenoh::Config> {
                 ("mode", r#""peer""#),
                 ("scouting/multicast/enabled", "false"),
                 ("scouting/gossip/enabled", "false"),
+                // The carrier's puts use zenoh's default congestion control, drop: a burst
+                // beyond the transmit queue would be lost. Block instead, so that a slow network
+                // holds the exporting bridge back and, through its full buffer, the source.
+                (
+                    "qos/publication",
+                    r#"[{ key_exprs: ["**"], config: { congestion_control: "block" } }]"#,
+                ),
             ] {
                 c.insert_json5(key, value)
                     .map_err(|e| anyhow::anyhow!("zenoh configuration {key}: {e}"))?;

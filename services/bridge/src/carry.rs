@@ -13,12 +13,12 @@ use skyclock_pipeline::latency::Latency;
 use skyclock_pipeline::sequence::{Arrival, StreamSeq};
 use skyclock_service::iox;
 use skyclock_wire::clock::realtime_ns;
+use skyclock_wire::names::service_name;
 use skyclock_wire::ports::{
     batch_subscriber, message_publisher, open_batch_service, open_batch_stream,
-    open_compact_service, open_message_service, open_wakeup_service, BatchService,
-    BatchStream, BatchSubscriber, CompactService, DiscardCounter, Ipc, MessageService,
+    open_compact_service, open_message_service, open_wakeup_service, BatchService, BatchStream,
+    BatchSubscriber, CompactService, DiscardCounter, Ipc, MessageService,
 };
-use skyclock_wire::names::service_name;
 use skyclock_wire::qos::{EventQos, PubSubQos};
 use skyclock_wire::{
     names, BatchHeader, BridgeBeaconMsg, Channel, CompactBatchHeader, CompactKind, LinkId, Party,
@@ -128,7 +128,10 @@ struct ExportParty {
     link: LinkId,
     party: Party,
     beacon_name: String,
-    beacon: Option<(MessageService<BridgeBeaconMsg>, Subscriber<Ipc, BridgeBeaconMsg, ()>)>,
+    beacon: Option<(
+        MessageService<BridgeBeaconMsg>,
+        Subscriber<Ipc, BridgeBeaconMsg, ()>,
+    )>,
     /// The epoch of the last beacon seen (the far bridge's start).
     beacon_epoch: Option<u64>,
     streams: Vec<ExportStream>,
@@ -271,7 +274,11 @@ impl Exports {
             .count();
         format!(
             "sent {batches} batches, {tags} timestamps, {:.2} B/timestamp{}",
-            if tags == 0 { 0.0 } else { bytes as f64 / tags as f64 },
+            if tags == 0 {
+                0.0
+            } else {
+                bytes as f64 / tags as f64
+            },
             if waiting > 0 {
                 format!(" ({waiting} part(ies) waiting for the far side's beacon)")
             } else {
@@ -370,13 +377,25 @@ impl ExportStream {
             };
             drop(sample);
             self.counts.add(header.count, bytes.len());
-            send_compact(publisher, header, &bytes, self.counts.batches, CompactKind::Batch)?;
+            send_compact(
+                publisher,
+                header,
+                &bytes,
+                self.counts.batches,
+                CompactKind::Batch,
+            )?;
             self.last = Some(header);
         }
         let gone = self.had_publisher && self.raw.dynamic_config().number_of_publishers() == 0;
         if gone && !self.ended {
             if let Some(header) = self.last {
-                send_compact(publisher, header, &[], self.counts.batches, CompactKind::End)?;
+                send_compact(
+                    publisher,
+                    header,
+                    &[],
+                    self.counts.batches,
+                    CompactKind::End,
+                )?;
                 info!(
                     "{}: producer gone; end marker sent after {} batches",
                     stream_label(link, party, self.channel),
@@ -567,10 +586,13 @@ impl Imports {
     pub fn poll(&mut self, node: &Node<Ipc>, now: Instant) -> Result<()> {
         for p in &mut self.parties {
             let Some(beacon) = &p.beacon else { continue };
-            let listening = p.streams.iter().all(|s| {
-                s.raw.dynamic_config().number_of_subscribers() >= self.expect_subscribers
-            });
-            if listening && p.last_beacon.is_none_or(|t| now.duration_since(t) >= BEACON_PERIOD)
+            let listening = p
+                .streams
+                .iter()
+                .all(|s| s.raw.dynamic_config().number_of_subscribers() >= self.expect_subscribers);
+            if listening
+                && p.last_beacon
+                    .is_none_or(|t| now.duration_since(t) >= BEACON_PERIOD)
             {
                 if p.beacons_sent == 0 {
                     info!(
@@ -609,7 +631,9 @@ impl Imports {
         self.parties.iter().all(|p| {
             p.beacon.is_some()
                 && p.streams.iter().all(|s| {
-                    s.ended || s.last_arrival.is_some_and(|t| now.duration_since(t) >= grace)
+                    s.ended
+                        || s.last_arrival
+                            .is_some_and(|t| now.duration_since(t) >= grace)
                 })
         })
     }
@@ -684,7 +708,10 @@ impl ImportStream {
         let Some((_, subscriber)) = &self.compact else {
             return Ok(());
         };
-        while let Some(sample) = subscriber.receive().map_err(iox("receive a compact batch"))? {
+        while let Some(sample) = subscriber
+            .receive()
+            .map_err(iox("receive a compact batch"))?
+        {
             let h = *sample.user_header();
             self.last_arrival = Some(now);
             match CompactKind::from_code(h.kind) {
@@ -711,7 +738,11 @@ impl ImportStream {
                     let decoded = skyclock_compact::decode(sample.payload(), &mut self.buffer);
                     if let Err(e) = decoded {
                         self.decode_errors += 1;
-                        warn!("{}: batch {} undecodable ({e}); dropped", label(), h.batch.sequence);
+                        warn!(
+                            "{}: batch {} undecodable ({e}); dropped",
+                            label(),
+                            h.batch.sequence
+                        );
                         continue;
                     }
                     if self.buffer.len() as u64 != h.batch.count {

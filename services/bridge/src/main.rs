@@ -278,7 +278,8 @@ fn run(args: Args) -> Result<()> {
 
     let poll = Duration::from_micros(args.poll_us);
     let discover_every = Duration::from_millis(args.discover_ms);
-    let stats_every = (args.stats_every_s > 0.0).then(|| Duration::from_secs_f64(args.stats_every_s));
+    let stats_every =
+        (args.stats_every_s > 0.0).then(|| Duration::from_secs_f64(args.stats_every_s));
     let idle_grace = Duration::from_secs_f64(args.idle_grace_s.max(0.0));
     let started = Instant::now();
     let mut last_discover: Option<Instant> = None;

@@ -24,6 +24,7 @@ use skyclock_pipeline::fit::weighted_line;
 use skyclock_pipeline::latency::{Latencies, Latency};
 use skyclock_pipeline::lead::LeadGate;
 use skyclock_pipeline::sequence::Arrival;
+use skyclock_pipeline::silence::{SilenceEvent, SilenceWatch};
 use skyclock_plots::estimates::{
     estimates_png, no_fit_png, ClockModel, Estimate, Estimates, State,
 };
@@ -123,6 +124,54 @@ struct Args {
     /// batch), s.
     #[arg(long, default_value_t = 30.0)]
     idle_grace_s: f64,
+    /// How long a stream that has delivered may bring nothing before its link is reported
+    /// lost (its source, or the bridge that carries it from another host, is gone), s; the
+    /// link is reported recovered when batches come again. A declared gap between sessions
+    /// is not silence. 0 turns the watch off.
+    #[arg(long, default_value_t = 2.0)]
+    silence_s: f64,
+}
+
+/// The silence watch of the receiving thread, and what it saw.
+struct Silences {
+    watch: SilenceWatch,
+    started: Instant,
+    /// (stream index, lost at s since start, silent s when reported, back after s).
+    records: Vec<(usize, f64, f64, Option<f64>)>,
+}
+
+impl Silences {
+    fn arrival(&mut self, subs: &RunSubscriptions, i: usize, header: &BatchHeader, now: Instant) {
+        if let Some(SilenceEvent::Back { silent_for, .. }) = self.watch.arrival(i, header, now) {
+            let p = &subs.ports[i];
+            info!(
+                link = %subs.link_ids[p.link], party = p.party.name(), channel = p.channel.name(),
+                "link {} recovered: {}/{} delivers again after {:.2} s without a batch",
+                subs.link_ids[p.link], p.party.name(), p.channel.name(), silent_for.as_secs_f64()
+            );
+            if let Some(r) = self.records.iter_mut().rev().find(|r| r.0 == i) {
+                r.3 = Some(silent_for.as_secs_f64());
+            }
+        }
+    }
+
+    fn check(&mut self, subs: &RunSubscriptions, now: Instant, held: impl Fn(usize) -> bool) {
+        for e in self.watch.check(now, held) {
+            let SilenceEvent::Lost { stream, silent_for } = e else {
+                continue;
+            };
+            let p = &subs.ports[stream];
+            warn!(
+                link = %subs.link_ids[p.link], party = p.party.name(), channel = p.channel.name(),
+                "link {} lost: no batch on {}/{} for {:.2} s (its source, or the bridge that \
+                 carries it from another host, is gone)",
+                subs.link_ids[p.link], p.party.name(), p.channel.name(), silent_for.as_secs_f64()
+            );
+            let at = now.saturating_duration_since(self.started).as_secs_f64();
+            self.records
+                .push((stream, at, silent_for.as_secs_f64(), None));
+        }
+    }
 }
 
 /// What the receiving thread hands to the correlating thread.
@@ -279,7 +328,18 @@ fn run(args: Args) -> Result<()> {
     // calls at least every 100 ms (the WaitSet timeout); the sources wait longer than that
     // after seeing it (their --connect-grace-ms), so no early batch meets an unconnected,
     // full buffer, which iceoryx2 would skip uncounted.
-    receive_all(&subs, &mut received, gate.as_mut(), &tx)?;
+    if !(args.silence_s.is_finite() && args.silence_s >= 0.0) {
+        anyhow::bail!(
+            "--silence-s {}: must be 0 (off) or a positive number of seconds",
+            args.silence_s
+        );
+    }
+    let mut silences = (args.silence_s > 0.0).then(|| Silences {
+        watch: SilenceWatch::new(subs.ports.len(), Duration::from_secs_f64(args.silence_s)),
+        started: Instant::now(),
+        records: Vec::new(),
+    });
+    receive_all(&subs, &mut received, gate.as_mut(), silences.as_mut(), &tx)?;
     info!(
         run = %run_id, links = ?args.links, busy_poll = args.busy_poll, use_aux = params.use_aux,
         "correlator ready"
@@ -305,7 +365,12 @@ fn run(args: Args) -> Result<()> {
         } else if !subs.wait(&node, &waitset, Duration::from_millis(100))? {
             break;
         }
-        let n = receive_all(&subs, &mut received, gate.as_mut(), &tx)?;
+        let n = receive_all(&subs, &mut received, gate.as_mut(), silences.as_mut(), &tx)?;
+        if let Some(w) = silences.as_mut() {
+            w.check(&subs, Instant::now(), |i| {
+                gate.as_ref().is_some_and(|g| g.held[i])
+            });
+        }
         if n == 0 && last_check.elapsed() >= Duration::from_millis(100) {
             last_check = Instant::now();
             // Frees the slots of dead sources (kill -9), so that their services can go.
@@ -347,7 +412,7 @@ fn run(args: Args) -> Result<()> {
         std::fs::write(&p, l.hgrm()).with_context(|| format!("write {}", p.display()))?;
     }
     if let Some(p) = &args.report {
-        write_report(p, &links, &lat, &args)?;
+        write_report(p, &links, &lat, &args, &subs, silences.as_ref())?;
         info!("report written to {}", p.display());
     }
     Ok(())
@@ -381,6 +446,7 @@ fn receive_all(
     subs: &RunSubscriptions,
     received: &mut [u64],
     mut gate: Option<&mut Gate>,
+    mut silences: Option<&mut Silences>,
     tx: &mpsc::SyncSender<Msg>,
 ) -> Result<usize> {
     let mut n = 0;
@@ -413,6 +479,9 @@ fn receive_all(
             n += 1;
             *count += 1;
             let header = *sample.user_header();
+            if let Some(w) = silences.as_deref_mut() {
+                w.arrival(subs, i, &header, Instant::now());
+            }
             if let Some(g) = gate.as_deref_mut() {
                 if g.epochs[i].is_some_and(|e| e != header.epoch) {
                     g.lead.reset(s.link, s.party);
@@ -769,10 +838,39 @@ fn num(x: f64) -> Value {
     }
 }
 
-fn write_report(path: &Path, links: &[LinkResult], lat: &Latencies, args: &Args) -> Result<()> {
+fn write_report(
+    path: &Path,
+    links: &[LinkResult],
+    lat: &Latencies,
+    args: &Args,
+    subs: &RunSubscriptions,
+    silences: Option<&Silences>,
+) -> Result<()> {
     let links: Vec<Value> = links
         .iter()
-        .map(|l| {
+        .enumerate()
+        .map(|(k, l)| {
+            let silent: Vec<Value> = silences
+                .map(|w| {
+                    w.records
+                        .iter()
+                        .filter(|r| subs.ports[r.0].link == k)
+                        .map(|&(i, at, silent, back)| {
+                            let p = &subs.ports[i];
+                            json!({
+                                "party": p.party.name(),
+                                "channel": p.channel.name(),
+                                "reason": format!(
+                                    "no batch on {}/{} for {:.2} s",
+                                    p.party.name(), p.channel.name(), silent
+                                ),
+                                "lost_at_s": at,
+                                "recovered_after_s": back,
+                            })
+                        })
+                        .collect()
+                })
+                .unwrap_or_default();
             let f = &l.feed;
             let mut gaps = Vec::new();
             for &(party, channel) in &STREAMS {
@@ -821,6 +919,7 @@ fn write_report(path: &Path, links: &[LinkResult], lat: &Latencies, args: &Args)
                 "resets": f.resets(),
                 "rejected": f.rejected(),
                 "gaps": gaps,
+                "silences": silent,
                 "streams": streams,
                 "predicted_states": l.states,
                 "predictions": if !args.no_aux && l.states > 0 {

@@ -35,4 +35,5 @@ pub mod fit;
 pub mod latency;
 pub mod lead;
 pub mod sequence;
+pub mod silence;
 pub mod stability;

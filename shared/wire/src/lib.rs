@@ -33,6 +33,7 @@ pub use error::{CodeError, NameError, PortError};
 pub use ids::{validate_id, Channel, Label, LinkId, NodeName, Party, RunId, LABEL_CAPACITY};
 pub use msg::split_span;
 pub use msg::{
-    BatchHeader, BridgeBeaconMsg, CompactBatchHeader, CompactKind, LinkStateMsg, LinkStateQuery, LinkStateReply, QueryStatus, SessionMsg,
-    SyncEstimateMsg, SyncReason, SyncStatus, TimescaleMsg, TruthMsg, T_BIN_INFINITE_PS,
+    BatchHeader, BridgeBeaconMsg, CompactBatchHeader, CompactKind, LinkStateMsg, LinkStateQuery,
+    LinkStateReply, QueryStatus, SessionMsg, SyncEstimateMsg, SyncReason, SyncStatus, TimescaleMsg,
+    TruthMsg, T_BIN_INFINITE_PS,
 };

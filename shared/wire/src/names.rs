@@ -79,7 +79,10 @@ pub fn bridge_beacon(run: &RunId, link: &LinkId, party: Party) -> Result<String,
 
 /// The prefix of every service a run's bridges carry between hosts: `skyclock/<run>/bridge/`.
 pub fn bridge_prefix(run: &RunId) -> Result<String, NameError> {
-    Ok(format!("{PREFIX}/{}/bridge/", id_str("run id", run.as_str())?))
+    Ok(format!(
+        "{PREFIX}/{}/bridge/",
+        id_str("run id", run.as_str())?
+    ))
 }
 
 /// The name of the link-state service of a run (all links on one service):

@@ -30,13 +30,18 @@ SKYCLOCK_BIN="$CARGO_TARGET_DIR/release/skyclock"
 SKYCLOCK_SERVICES=(skyclock-source skyclock-geometry skyclock-correlator skyclock-timescale skyclock-recorder skyclock-replay skyclock-ctl)
 SKYCLOCK_BIN_DIR="$CARGO_TARGET_DIR/release"
 
+# The bridge between hosts, built only where it is needed (`build_services --with-bridge`):
+# it brings zenoh, whose first build takes some 7 minutes on 2 cores.
+SKYCLOCK_BRIDGE=skyclock-bridge
+
 # Builds the service binaries and the skyclock CLI (release, in one cargo run): the process
 # tests run the services, and the README's examples (tests/tests/readme.rs) call skyclock from
-# target/release.
+# target/release. With --with-bridge, skyclock-bridge too.
 build_services() {
   need_toolchain
   local pkgs=()
   for s in "${SKYCLOCK_SERVICES[@]}" skyclock; do pkgs+=(-p "$s"); done
+  if [ "${1:-}" = --with-bridge ]; then pkgs+=(-p "$SKYCLOCK_BRIDGE"); fi
   say "building the services and the CLI (cargo build --release --locked ${pkgs[*]})"
   (cd "$SKYCLOCK_ROOT" && cargo build --release --locked "${pkgs[@]}")
 }

@@ -188,7 +188,7 @@ impl Exports {
                 });
             }
             out.push(ExportParty {
-                link: link.clone(),
+                link: *link,
                 party: *party,
                 beacon_name: names::bridge_beacon(run, link, *party)?,
                 beacon: None,
@@ -548,7 +548,7 @@ impl Imports {
                 None
             };
             out.push(ImportParty {
-                link: link.clone(),
+                link: *link,
                 party: *party,
                 beacon,
                 beacon_epoch: realtime_ns(),

@@ -12,7 +12,7 @@ use serde_json::{json, Value};
 use skyclock_pipeline::latency::Latency;
 use skyclock_pipeline::sequence::{Arrival, StreamSeq};
 use skyclock_service::iox;
-use skyclock_wire::clock::realtime_ns;
+use skyclock_wire::clock::{monotonic_ns, realtime_ns};
 use skyclock_wire::names::service_name;
 use skyclock_wire::ports::{
     batch_subscriber, message_publisher, open_batch_service, open_batch_stream,
@@ -360,6 +360,9 @@ impl ExportStream {
         let subscriber = self.subscriber.as_ref().expect("just set");
         while let Some(sample) = subscriber.receive().map_err(iox("receive a batch"))? {
             let header = *sample.user_header();
+            // The source's publication on this host's realtime clock, from the batch's age.
+            let published_realtime_ns =
+                realtime_ns().saturating_sub(monotonic_ns().saturating_sub(header.publish_time_ns));
             if self.seq.observe(header.epoch, header.sequence) == Arrival::Stale {
                 continue;
             }
@@ -381,7 +384,7 @@ impl ExportStream {
                 publisher,
                 header,
                 &bytes,
-                self.counts.batches,
+                (self.counts.batches, published_realtime_ns),
                 CompactKind::Batch,
             )?;
             self.last = Some(header);
@@ -393,7 +396,7 @@ impl ExportStream {
                     publisher,
                     header,
                     &[],
-                    self.counts.batches,
+                    (self.counts.batches, realtime_ns()),
                     CompactKind::End,
                 )?;
                 info!(
@@ -408,11 +411,12 @@ impl ExportStream {
     }
 }
 
+/// Sends one compact sample; `(sent, published_realtime_ns)` as in [`CompactBatchHeader`].
 fn send_compact(
     publisher: &CompactPublisher,
     batch: BatchHeader,
     bytes: &[u8],
-    sent: u64,
+    (sent, published_realtime_ns): (u64, u64),
     kind: CompactKind,
 ) -> Result<()> {
     let sample = publisher
@@ -421,7 +425,7 @@ fn send_compact(
     let mut sample = sample.write_from_slice(bytes);
     *sample.user_header_mut() = CompactBatchHeader {
         batch,
-        sent_realtime_ns: realtime_ns(),
+        published_realtime_ns,
         sent,
         kind: kind.code(),
         reserved_0: [0; 7],
@@ -793,7 +797,7 @@ impl ImportStream {
                     )
                     .with_context(|| format!("publish {} on this host", label()))?;
                     self.counts.add(h.batch.count, wire_bytes);
-                    latency.record(realtime_ns().saturating_sub(h.sent_realtime_ns));
+                    latency.record(realtime_ns().saturating_sub(h.published_realtime_ns));
                 }
                 Err(_) => {
                     self.decode_errors += 1;

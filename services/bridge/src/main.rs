@@ -141,8 +141,8 @@ struct Args {
     /// bytes per timestamp on the wire, batches lost, and the one-way latency.
     #[arg(long, value_name = "FILE")]
     report: Option<PathBuf>,
-    /// Imports: write the one-way latency (exporting bridge's send to this bridge's publish,
-    /// on CLOCK_REALTIME) as HdrHistogram text.
+    /// Imports: write the one-way latency (the source's publication on its host to this
+    /// bridge's publication of the raw batch here, on CLOCK_REALTIME) as HdrHistogram text.
     #[arg(long, value_name = "FILE")]
     latency_hgrm: Option<PathBuf>,
     /// Seconds between progress lines (0: none).

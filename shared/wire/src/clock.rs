@@ -14,7 +14,7 @@ pub fn monotonic_ns() -> u64 {
 
 /// Now on `CLOCK_REALTIME`, ns since the Unix epoch: what hosts share when their clocks are
 /// disciplined (and what network namespaces of one machine share exactly), as
-/// [`CompactBatchHeader::sent_realtime_ns`](crate::CompactBatchHeader::sent_realtime_ns) is.
+/// [`CompactBatchHeader::published_realtime_ns`](crate::CompactBatchHeader::published_realtime_ns) is.
 pub fn realtime_ns() -> u64 {
     clock_ns(libc::CLOCK_REALTIME)
 }

@@ -171,9 +171,11 @@ pub struct SessionMsg {
 pub struct CompactBatchHeader {
     /// The raw batch's header, unchanged (its `publish_time_ns` is the source host's).
     pub batch: BatchHeader,
-    /// When the exporting bridge sent the compact batch, ns on `CLOCK_REALTIME` of its host
-    /// (a one-way latency where the hosts share a clock, as network namespaces do).
-    pub sent_realtime_ns: u64,
+    /// When the source published the raw batch, ns on `CLOCK_REALTIME` of its host: the
+    /// exporting bridge's realtime less the batch's age on the host's `CLOCK_MONOTONIC`. The
+    /// far host's realtime minus this is the one-way latency from the source's publication,
+    /// as good as the two hosts' clocks agree (exactly, for network namespaces of one machine).
+    pub published_realtime_ns: u64,
     /// Batches of this stream the exporting bridge has sent so far in this epoch, this one
     /// included; an end-of-stream marker carries the stream's total.
     pub sent: u64,

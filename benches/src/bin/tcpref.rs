@@ -1,7 +1,8 @@
 //! `skyclock-tcp-reference`: the plain reference for the bridge's latency bench
-//! (`scripts/bench bridge`): compact-encoded Poisson batches over one TCP socket, framed as
-//! `[u32 length][u64 CLOCK_REALTIME ns at the send][compact batch]`, decoded at the far end,
-//! with the one-way latency (send to decoded) as an hdrhistogram.
+//! (`scripts/bench bridge`): compact-encoded (or, with `--raw`, raw little-endian u64) Poisson
+//! batches over one TCP socket, framed as `[u32 length, top bit set when raw][u64
+//! CLOCK_REALTIME ns at the send][batch]`, decoded at the far end, with the one-way latency
+//! (before the encoding to after the decoding) as an hdrhistogram.
 
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
@@ -41,6 +42,9 @@ enum Mode {
         /// Batches to send.
         #[arg(long)]
         batches: u64,
+        /// Send the raw timestamps (8 bytes each) instead of their compact encoding.
+        #[arg(long)]
+        raw: bool,
     },
     /// Receives, decodes and times them; prints a JSON summary at the end of the stream.
     Recv {
@@ -58,7 +62,8 @@ fn main() -> Result<()> {
             rate_per_s,
             period_ms,
             batches,
-        } => send(&connect, timestamps, rate_per_s, period_ms, batches),
+            raw,
+        } => send(&connect, timestamps, rate_per_s, period_ms, batches, raw),
         Mode::Recv { listen } => recv(&listen),
     }
 }
@@ -77,8 +82,11 @@ fn connect_retrying(addr: &str) -> Result<TcpStream> {
     }
 }
 
-fn send(addr: &str, n: usize, rate: f64, period_ms: f64, batches: u64) -> Result<()> {
-    if n == 0 || !(rate > 0.0) || !(period_ms > 0.0) {
+/// Top bit of a frame's length: the batch is raw.
+const RAW_FLAG: u32 = 1 << 31;
+
+fn send(addr: &str, n: usize, rate: f64, period_ms: f64, batches: u64, raw: bool) -> Result<()> {
+    if n == 0 || !rate.is_finite() || rate <= 0.0 || !period_ms.is_finite() || period_ms <= 0.0 {
         bail!("--timestamps, --rate-per-s and --period-ms must be positive");
     }
     let mut stream = connect_retrying(addr)?;
@@ -94,14 +102,22 @@ fn send(addr: &str, n: usize, rate: f64, period_ms: f64, batches: u64) -> Result
             t_ps += -mean_gap_ps * (1.0 - rng.random::<f64>()).ln();
             values.push(t_ps as u64);
         }
-        let bytes = skyclock_compact::encode(&values)?;
         let due = start + Duration::from_secs_f64(k as f64 * period_ms / 1e3);
         if let Some(wait) = due.checked_duration_since(Instant::now()) {
             std::thread::sleep(wait);
         }
+        let stamp = realtime_ns();
+        let (bytes, flag) = if raw {
+            (
+                values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+                RAW_FLAG,
+            )
+        } else {
+            (skyclock_compact::encode(&values)?, 0)
+        };
         let mut frame = Vec::with_capacity(12 + bytes.len());
-        frame.extend_from_slice(&(bytes.len() as u32).to_le_bytes());
-        frame.extend_from_slice(&realtime_ns().to_le_bytes());
+        frame.extend_from_slice(&(bytes.len() as u32 | flag).to_le_bytes());
+        frame.extend_from_slice(&stamp.to_le_bytes());
         frame.extend_from_slice(&bytes);
         stream.write_all(&frame)?;
     }
@@ -123,12 +139,20 @@ fn recv(addr: &str) -> Result<()> {
             Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => break,
             Err(e) => return Err(e.into()),
         }
-        let len = u32::from_le_bytes(head[..4].try_into()?) as usize;
+        let word = u32::from_le_bytes(head[..4].try_into()?);
+        let len = (word & !RAW_FLAG) as usize;
         let sent = u64::from_le_bytes(head[4..].try_into()?);
         body.resize(len, 0);
         stream.read_exact(&mut body)?;
         out.clear();
-        skyclock_compact::decode(&body, &mut out)?;
+        if word & RAW_FLAG != 0 {
+            out.extend(
+                body.chunks_exact(8)
+                    .map(|c| u64::from_le_bytes(c.try_into().unwrap())),
+            );
+        } else {
+            skyclock_compact::decode(&body, &mut out)?;
+        }
         hist.saturating_record(realtime_ns().saturating_sub(sent).max(1));
         batches += 1;
         timestamps += out.len() as u64;

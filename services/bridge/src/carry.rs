@@ -16,10 +16,10 @@ use skyclock_wire::clock::{monotonic_ns, realtime_ns};
 use skyclock_wire::names::service_name;
 use skyclock_wire::ports::{
     batch_subscriber, message_publisher, open_batch_service, open_batch_stream,
-    open_compact_service, open_message_service, open_wakeup_service, BatchService, BatchStream,
-    BatchSubscriber, CompactService, DiscardCounter, Ipc, MessageService,
+    open_compact_service, open_message_service, BatchService, BatchStream, BatchSubscriber,
+    CompactService, DiscardCounter, Ipc, MessageService,
 };
-use skyclock_wire::qos::{EventQos, PubSubQos};
+use skyclock_wire::qos::PubSubQos;
 use skyclock_wire::{
     names, BatchHeader, BridgeBeaconMsg, Channel, CompactBatchHeader, CompactKind, LinkId, Party,
     RunId,
@@ -30,25 +30,12 @@ use tracing::{info, warn};
 pub const BEACON_PERIOD: Duration = Duration::from_millis(100);
 
 /// The name prefixes the link may carry: the bridge's own services of each exported and
-/// imported party (compact), or the parties' raw batch services (raw).
-pub fn admitted_names(
-    run: &RunId,
-    exports: &Exports,
-    imports: &Imports,
-    compact: bool,
-) -> Result<Vec<String>> {
+/// imported party (`skyclock/<run>/bridge/<link>/<party>/`).
+pub fn admitted_names(run: &RunId, exports: &Exports, imports: &Imports) -> Result<Vec<String>> {
     let mut out = Vec::new();
     for (link, party) in exports.parties().chain(imports.parties()) {
-        let name = if compact {
-            names::bridge_beacon(run, link, party)?
-                .trim_end_matches("ready")
-                .to_owned()
-        } else {
-            // The batch services of both channels, and their wake-up events of the same name.
-            let local = names::batch(run, link, party, Channel::Local)?;
-            local.trim_end_matches(Channel::Local.name()).to_owned()
-        };
-        out.push(name);
+        let beacon = names::bridge_beacon(run, link, party)?;
+        out.push(beacon.trim_end_matches("ready").to_owned());
     }
     out.sort();
     out.dedup();
@@ -111,9 +98,9 @@ fn stream_label(link: &LinkId, party: Party, channel: Channel) -> String {
 struct ExportStream {
     channel: Channel,
     raw: BatchService,
-    /// Subscribed once the far side's beacon has come (raw mode: never; the link reads it).
+    /// Subscribed once the far side's beacon has come.
     subscriber: Option<BatchSubscriber>,
-    compact: Option<(CompactService, CompactPublisher)>,
+    compact: (CompactService, CompactPublisher),
     seq: StreamSeq,
     counts: Counts,
     /// The stream's producer is gone and its end marker was sent.
@@ -140,40 +127,28 @@ struct ExportParty {
 /// The exported parties of a bridge.
 pub struct Exports {
     parties: Vec<ExportParty>,
-    compact: bool,
 }
 
 impl Exports {
     /// Opens the raw and compact services of every exported party (nothing is read before the
     /// far side's beacon).
-    pub fn open(
-        node: &Node<Ipc>,
-        run: &RunId,
-        parties: &[(LinkId, Party)],
-        compact: bool,
-    ) -> Result<Exports> {
+    pub fn open(node: &Node<Ipc>, run: &RunId, parties: &[(LinkId, Party)]) -> Result<Exports> {
         let mut out = Vec::new();
         for (link, party) in parties {
             let mut streams = Vec::new();
             for &channel in Channel::ALL {
                 let raw_name = names::batch(run, link, *party, channel)?;
                 let raw = open_batch_service(node, &raw_name, &PubSubQos::BATCH)?;
-                let compact = if compact {
-                    let name = names::compact_batch(run, link, *party, channel)?;
-                    let service = open_compact_service(node, &name, &PubSubQos::COMPACT)?;
-                    let publisher = service
-                        .publisher_builder()
-                        .initial_max_slice_len(PubSubQos::COMPACT.max_slice_len)
-                        .allocation_strategy(AllocationStrategy::PowerOfTwo)
-                        .max_loaned_samples(PubSubQos::COMPACT.publisher_max_loaned)
-                        .create()
-                        .map_err(iox("create the compact batch publisher"))?;
-                    Some((service, publisher))
-                } else {
-                    // Raw mode: the link bridges the raw stream and its wake-ups themselves.
-                    open_wakeup_service(node, &raw_name, &EventQos::WAKEUP)?;
-                    None
-                };
+                let name = names::compact_batch(run, link, *party, channel)?;
+                let service = open_compact_service(node, &name, &PubSubQos::COMPACT)?;
+                let publisher = service
+                    .publisher_builder()
+                    .initial_max_slice_len(PubSubQos::COMPACT.max_slice_len)
+                    .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                    .max_loaned_samples(PubSubQos::COMPACT.publisher_max_loaned)
+                    .create()
+                    .map_err(iox("create the compact batch publisher"))?;
+                let compact = (service, publisher);
                 streams.push(ExportStream {
                     channel,
                     raw,
@@ -196,10 +171,7 @@ impl Exports {
                 streams,
             });
         }
-        Ok(Exports {
-            parties: out,
-            compact,
-        })
+        Ok(Exports { parties: out })
     }
 
     fn parties(&self) -> impl Iterator<Item = (&LinkId, Party)> {
@@ -228,9 +200,6 @@ impl Exports {
                     }
                 }
             }
-            if !self.compact {
-                continue;
-            }
             p.read_beacons(node)?;
             if p.beacon_epoch.is_none() {
                 continue;
@@ -242,18 +211,11 @@ impl Exports {
         Ok(())
     }
 
-    /// Whether every exported stream has ended (compact: its end marker was sent; raw: its
-    /// producer came and went).
+    /// Whether every exported stream has ended (its end marker was sent).
     pub fn done(&self) -> bool {
-        self.parties.iter().all(|p| {
-            p.streams.iter().all(|s| {
-                if self.compact {
-                    s.ended
-                } else {
-                    s.had_publisher && s.raw.dynamic_config().number_of_publishers() == 0
-                }
-            })
-        })
+        self.parties
+            .iter()
+            .all(|p| p.streams.iter().all(|s| s.ended))
     }
 
     /// A progress line.
@@ -270,7 +232,7 @@ impl Exports {
         let waiting = self
             .parties
             .iter()
-            .filter(|p| self.compact && p.beacon_epoch.is_none())
+            .filter(|p| p.beacon_epoch.is_none())
             .count();
         format!(
             "sent {batches} batches, {tags} timestamps, {:.2} B/timestamp{}",
@@ -351,9 +313,7 @@ impl ExportStream {
     /// Encodes every pending raw batch into the compact service; an end marker when the
     /// producer has gone and everything was forwarded.
     fn forward(&mut self, link: &LinkId, party: Party) -> Result<()> {
-        let Some((_, publisher)) = &self.compact else {
-            return Ok(());
-        };
+        let (_, publisher) = &self.compact;
         if self.subscriber.is_none() {
             self.subscriber = Some(batch_subscriber(&self.raw, &PubSubQos::BATCH)?);
         }
@@ -440,7 +400,7 @@ struct ImportStream {
     raw_name: String,
     /// The raw stream's service (held open so that its subscribers can count).
     raw: BatchService,
-    compact: Option<(CompactService, CompactSubscriber)>,
+    compact: (CompactService, CompactSubscriber),
     /// The raw stream's publishing side; closed at the end marker, reopened by a new epoch.
     out: Option<BatchStream>,
     seq: StreamSeq,
@@ -461,7 +421,7 @@ struct ImportStream {
 struct ImportParty {
     link: LinkId,
     party: Party,
-    beacon: Option<Publisher<Ipc, BridgeBeaconMsg, ()>>,
+    beacon: Publisher<Ipc, BridgeBeaconMsg, ()>,
     beacon_epoch: u64,
     beacons_sent: u64,
     last_beacon: Option<Instant>,
@@ -485,7 +445,6 @@ impl Imports {
         node: &Node<Ipc>,
         run: &RunId,
         parties: &[(LinkId, Party)],
-        compact: bool,
         expect_subscribers: usize,
         deadline: Duration,
     ) -> Result<Imports> {
@@ -497,30 +456,21 @@ impl Imports {
             for &channel in Channel::ALL {
                 let raw_name = names::batch(run, link, *party, channel)?;
                 let raw = open_batch_service(node, &raw_name, &PubSubQos::BATCH)?;
-                let compact_ports = if compact {
-                    let name = names::compact_batch(run, link, *party, channel)?;
-                    let service = open_compact_service(node, &name, &PubSubQos::COMPACT)?;
-                    let subscriber = service
-                        .subscriber_builder()
-                        .buffer_size(PubSubQos::COMPACT.subscriber_buffer)
-                        .create()
-                        .map_err(iox("create the compact batch subscriber"))?;
-                    Some((service, subscriber))
-                } else {
-                    open_wakeup_service(node, &raw_name, &EventQos::WAKEUP)?;
-                    None
-                };
-                let out = if compact {
-                    Some(open_batch_stream(
-                        node,
-                        &raw_name,
-                        &PubSubQos::BATCH,
-                        deadline,
-                        &discards,
-                    )?)
-                } else {
-                    None
-                };
+                let name = names::compact_batch(run, link, *party, channel)?;
+                let service = open_compact_service(node, &name, &PubSubQos::COMPACT)?;
+                let subscriber = service
+                    .subscriber_builder()
+                    .buffer_size(PubSubQos::COMPACT.subscriber_buffer)
+                    .create()
+                    .map_err(iox("create the compact batch subscriber"))?;
+                let compact_ports = (service, subscriber);
+                let out = Some(open_batch_stream(
+                    node,
+                    &raw_name,
+                    &PubSubQos::BATCH,
+                    deadline,
+                    &discards,
+                )?);
                 streams.push(ImportStream {
                     channel,
                     raw_name,
@@ -538,19 +488,14 @@ impl Imports {
                     buffer: Vec::new(),
                 });
             }
-            let beacon = if compact {
-                let service = open_message_service::<BridgeBeaconMsg>(
-                    node,
-                    &names::bridge_beacon(run, link, *party)?,
-                    &PubSubQos::BRIDGE_BEACON,
-                )?;
-                let publisher =
-                    message_publisher(&service, &PubSubQos::BRIDGE_BEACON, deadline, &discards)?;
-                node_services.push(service);
-                Some(publisher)
-            } else {
-                None
-            };
+            let service = open_message_service::<BridgeBeaconMsg>(
+                node,
+                &names::bridge_beacon(run, link, *party)?,
+                &PubSubQos::BRIDGE_BEACON,
+            )?;
+            let beacon =
+                message_publisher(&service, &PubSubQos::BRIDGE_BEACON, deadline, &discards)?;
+            node_services.push(service);
             out.push(ImportParty {
                 link: *link,
                 party: *party,
@@ -589,7 +534,7 @@ impl Imports {
     /// into its raw stream.
     pub fn poll(&mut self, node: &Node<Ipc>, now: Instant) -> Result<()> {
         for p in &mut self.parties {
-            let Some(beacon) = &p.beacon else { continue };
+            let beacon = &p.beacon;
             let listening = p
                 .streams
                 .iter()
@@ -630,15 +575,14 @@ impl Imports {
     }
 
     /// Whether every imported stream has ended: its end marker came, or it had data and has
-    /// been silent for `grace`. Raw imports never end (the link carries them).
+    /// been silent for `grace`.
     pub fn done(&self, now: Instant, grace: Duration) -> bool {
         self.parties.iter().all(|p| {
-            p.beacon.is_some()
-                && p.streams.iter().all(|s| {
-                    s.ended
-                        || s.last_arrival
-                            .is_some_and(|t| now.duration_since(t) >= grace)
-                })
+            p.streams.iter().all(|s| {
+                s.ended
+                    || s.last_arrival
+                        .is_some_and(|t| now.duration_since(t) >= grace)
+            })
         })
     }
 
@@ -709,9 +653,7 @@ impl ImportStream {
         latency: &mut Latency,
     ) -> Result<()> {
         let label = || stream_label(link, party, self.channel);
-        let Some((_, subscriber)) = &self.compact else {
-            return Ok(());
-        };
+        let (_, subscriber) = &self.compact;
         while let Some(sample) = subscriber
             .receive()
             .map_err(iox("receive a compact batch"))?

@@ -12,12 +12,15 @@
 //!                                                                    decode --raw--> correlator
 //! ```
 //!
-//! - **Compact on the wire** (`--encoding compact`, the default): each batch is encoded with
+//! - **Compact on the wire**: each batch is encoded with
 //!   `skyclock-compact` (about 2.4 bytes per timestamp at the default rates, against 8 raw) on
 //!   `skyclock/<run>/bridge/<link>/<party>/<channel>`, with the raw batch's header unchanged
 //!   inside a [`CompactBatchHeader`]; the importing bridge decodes it into the host's raw
 //!   stream `skyclock/<run>/link/<link>/<party>/<channel>`, same epoch, same sequence number,
 //!   so the correlator there counts every batch lost on the way as it counts any other gap.
+//!   The raw batch services themselves are not bridged: iceoryx2's link delivers into them
+//!   with a blocking publisher against their 4-batch backpressured buffers before it forwards
+//!   the wake-ups, which stalled the consumer and hung the bridge (docs/hosts.md).
 //! - **Readiness.** The importing bridge publishes a beacon per imported party once the host's
 //!   consumers have subscribed to the party's raw streams (`--expect-subscribers`); the
 //!   exporting bridge starts reading the party's streams (and so lets its sources start) only
@@ -47,7 +50,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use clap::{Parser, ValueEnum};
+use clap::Parser;
 use iceoryx2::prelude::*;
 use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
 use iceoryx2_link::Link;
@@ -59,17 +62,6 @@ use skyclock_wire::{names, LinkId, Party, RunId};
 use tracing::{info, warn};
 
 use crate::carry::{Exports, Imports};
-
-/// What crosses between the hosts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum Encoding {
-    /// Each batch compact-encoded (skyclock-compact, about 2.4 B per timestamp), decoded back
-    /// into the raw stream on the far host.
-    Compact,
-    /// The raw batch services themselves (8 B per timestamp), bridged as they are; no
-    /// readiness beacon and no end marker (for comparison).
-    Raw,
-}
 
 /// Carries a run's timestamp batch streams between hosts over iceoryx2's link and zenoh.
 ///
@@ -106,9 +98,6 @@ struct Args {
     /// mode, no scouting); --listen and --connect still apply on top.
     #[arg(long, value_name = "FILE")]
     zenoh_config: Option<PathBuf>,
-    /// What crosses between the hosts.
-    #[arg(long, value_enum, default_value = "compact")]
-    encoding: Encoding,
     /// Imports: consumers that must subscribe to each imported raw stream before its beacon
     /// starts (the correlator; 2 with a recorder).
     #[arg(long, default_value_t = 1)]
@@ -246,7 +235,6 @@ fn run(args: Args) -> Result<()> {
         SignalHandlingMode::HandleTerminationRequests,
     )?;
 
-    let compact = args.encoding == Encoding::Compact;
     let deadline = Duration::from_millis(args.backpressure_deadline_ms);
     // Imports open their services before the link exists, so that the link finds them local
     // (with skyclock's QoS) instead of creating mirrors with iceoryx2's defaults.
@@ -254,13 +242,12 @@ fn run(args: Args) -> Result<()> {
         &ports_node,
         &run_id,
         &imports,
-        compact,
         args.expect_subscribers,
         deadline,
     )?;
-    let mut exports = Exports::open(&ports_node, &run_id, &exports, compact)?;
+    let mut exports = Exports::open(&ports_node, &run_id, &exports)?;
 
-    let admitted = carry::admitted_names(&run_id, &exports, &imports, compact)?;
+    let admitted = carry::admitted_names(&run_id, &exports, &imports)?;
     let filter_names = admitted.clone();
     let carrier = ZenohCarrier::create(zenoh_config(&args)?)
         .map_err(|e| anyhow::anyhow!("open the zenoh session: {e}"))?;
@@ -271,7 +258,7 @@ fn run(args: Args) -> Result<()> {
         .listener()
         .map_err(|e| anyhow::anyhow!("create the link's wake listener: {e:?}"))?;
     info!(
-        run = %run_id, encoding = ?args.encoding, listen = ?args.listen, connect = ?args.connect,
+        run = %run_id, listen = ?args.listen, connect = ?args.connect,
         "bridge up: exporting {}, importing {}; carrying {:?}",
         exports.describe(), imports.describe(), admitted
     );
@@ -291,9 +278,13 @@ fn run(args: Args) -> Result<()> {
         if ports_node.wait(Duration::ZERO).is_err() {
             break;
         }
-        listener
-            .timed_wait(|_| {}, poll)
-            .map_err(|e| anyhow::anyhow!("wait on the link: {e:?}"))?;
+        // A signal interrupts the wait: the node's termination request then ends the loop.
+        if let Err(e) = listener.timed_wait(|_| {}, poll) {
+            if ports_node.wait(Duration::ZERO).is_err() {
+                break;
+            }
+            anyhow::bail!("wait on the link: {e:?}");
+        }
         let now = Instant::now();
         if last_discover.is_none_or(|t| now.duration_since(t) >= discover_every) {
             if let Err(e) = link.discover() {
@@ -343,7 +334,6 @@ fn run(args: Args) -> Result<()> {
     if let Some(path) = &args.report {
         let report = json!({
             "run_id": args.run_id,
-            "encoding": format!("{:?}", args.encoding).to_lowercase(),
             "stop_reason": stop_reason,
             "wall_s": started.elapsed().as_secs_f64(),
             "discover_errors": discover_errors,

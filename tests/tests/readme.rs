@@ -830,6 +830,11 @@ const EXAMPLES: &[Example] = &[
         check: Some(run_busy),
     },
     Example {
+        cmd: "scripts/run --hosts",
+        deadline_s: 300,
+        check: Some(run_hosts),
+    },
+    Example {
         cmd: "scripts/replay out/rec/*.skyc",
         deadline_s: 300,
         check: Some(replay_same),
@@ -1365,8 +1370,17 @@ fn correlate_json(ctx: &mut Ctx, d: &Done) {
 fn run_report(ctx: &mut Ctx, d: &Done) {
     let s = assert_live_run(ctx, d);
     let v = read_json(&ctx.path("out/run.json"));
-    let gap_fields = ["epoch", "first", "last", "count"];
-    assert_fields("## The process set", &v, &[], &gap_fields);
+    // Fields of gaps and silences, which a clean run has none of.
+    let absent = [
+        "epoch",
+        "first",
+        "last",
+        "count",
+        "reason",
+        "lost_at_s",
+        "recovered_after_s",
+    ];
+    assert_fields("## The process set", &v, &[], &absent);
     let l = &v["links"][0];
     assert_eq!(l["status"], "locked");
     assert!(l["error_sigmas"].as_f64().unwrap().abs() <= 3.0);
@@ -1402,6 +1416,77 @@ fn run_busy(ctx: &mut Ctx, d: &Done) {
         read_json(&d.run_dir().join("correlator.json"))["mode"],
         "busy_poll"
     );
+}
+
+/// The per-host view of `scripts/run --hosts` (on stderr): the README's hosts and streams in its order,
+/// each stream's batches and timestamps the same at both ends, none lost, compact bytes per
+/// timestamp between 2.5 and 3.5; and the run within 3 sigma of the truth.
+fn run_hosts(ctx: &mut Ctx, d: &Done) {
+    assert_live_run(ctx, d);
+    // host, stream, batches, timestamps, B/ts, lost
+    let rows = |text: &str| -> Vec<(String, String, u64, u64, f64, u64)> {
+        let mut host = String::new();
+        let mut out = Vec::new();
+        // The view: from its header to its latency line (on stderr, among the launcher's).
+        let view = text
+            .lines()
+            .skip_while(|l| !l.starts_with("host    processes"))
+            .take_while(|l| !l.starts_with("one-way latency"));
+        for line in view {
+            let f: Vec<&str> = line.split_whitespace().collect();
+            let Some(k) = f.iter().position(|w| w.matches('/').count() == 2) else {
+                continue;
+            };
+            if k > 0 && ["ground", "sat", "corr"].contains(&f[0]) {
+                host = f[0].to_owned();
+            }
+            assert!(
+                f.len() == k + 5,
+                "`{}`: a row of the per-host view: {line}",
+                d.cmd
+            );
+            out.push((
+                host.clone(),
+                f[k].to_owned(),
+                f[k + 1].parse().unwrap(),
+                f[k + 2].parse().unwrap(),
+                f[k + 3].parse().unwrap(),
+                f[k + 4].parse().unwrap(),
+            ));
+        }
+        out
+    };
+    let got = rows(&d.stderr);
+    let want = rows(d.sample());
+    assert_eq!(want.len(), 8, "the README's per-host view");
+    let names = |r: &[(String, String, u64, u64, f64, u64)]| -> Vec<(String, String)> {
+        r.iter().map(|x| (x.0.clone(), x.1.clone())).collect()
+    };
+    assert_eq!(names(&got), names(&want), "`{}`: the per-host view", d.cmd);
+    for r in &got {
+        assert_eq!(r.5, 0, "`{}`: {} lost batches on {}", d.cmd, r.5, r.1);
+        assert!(
+            (2.5..=3.5).contains(&r.4),
+            "`{}`: {} B/timestamp on {}",
+            d.cmd,
+            r.4,
+            r.1
+        );
+        let far = got.iter().filter(|x| x.1 == r.1).collect::<Vec<_>>();
+        assert_eq!(far.len(), 2, "`{}`: {} at both ends", d.cmd, r.1);
+        assert!(
+            far[0].2 == far[1].2 && far[0].3 == far[1].3,
+            "`{}`: {} differs between its ends",
+            d.cmd,
+            r.1
+        );
+    }
+    assert!(
+        d.stderr.contains("one-way latency across the bridge"),
+        "`{}`: no latency line",
+        d.cmd
+    );
+    d.sample_read.set(true);
 }
 
 fn estimates(path: &Path) -> String {

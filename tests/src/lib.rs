@@ -410,3 +410,33 @@ pub fn truth(run: &Run) -> Vec<(u64, f64)> {
         })
         .collect()
 }
+
+/// Checks the locked estimates of the estimates CSV at `path` against the run's `truth`: at
+/// least `min_locked` of them, none beyond 5 sigma, and at least 95 % within 3 sigma.
+pub fn assert_locked_within_sigmas(path: &Path, truth: &[(u64, f64)], min_locked: usize) {
+    let est = read_csv(path);
+    let locked: Vec<_> = est.iter().filter(|r| r["status"] == "locked").collect();
+    assert!(
+        locked.len() >= min_locked,
+        "{} locked of {}",
+        locked.len(),
+        est.len()
+    );
+    let mut within = 0;
+    for r in &locked {
+        let t: u64 = r["reference_time_ps"].parse().unwrap();
+        let d: f64 = r["delta_ps"].parse().unwrap();
+        let s: f64 = r["sigma_ps"].parse().unwrap();
+        let tr = truth_at(truth, t);
+        assert!(
+            (d - tr).abs() <= 5.0 * s,
+            "delta {d} vs truth {tr}, sigma {s}"
+        );
+        within += usize::from((d - tr).abs() <= 3.0 * s);
+    }
+    assert!(
+        within as f64 >= 0.95 * locked.len() as f64,
+        "{within} of {} within 3 sigma",
+        locked.len()
+    );
+}

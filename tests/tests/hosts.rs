@@ -16,7 +16,9 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use skyclock_tests::{bin_dir, read_csv, read_json, set_arg, truth, truth_at, LinkArgs, Run};
+use skyclock_tests::{
+    assert_locked_within_sigmas, bin_dir, read_csv, read_json, set_arg, truth, LinkArgs, Run,
+};
 
 /// Bound on one run (some 15 s of sim time at real speed, plus start-up) on a loaded machine.
 const DEADLINE: Duration = Duration::from_secs(180);
@@ -367,31 +369,7 @@ fn an_impaired_network_delays_the_batches_but_loses_none_uncounted() {
     assert!(stats.contains("\"loss\": 0.001"), "{stats}");
     // The estimates stay within their sigmas of the truth.
     let truth = truth(&run);
-    let est = read_csv(&out.join("estimates-hn.csv"));
-    let locked: Vec<_> = est.iter().filter(|r| r["status"] == "locked").collect();
-    assert!(
-        locked.len() >= 30,
-        "{} locked of {}",
-        locked.len(),
-        est.len()
-    );
-    let mut within = 0;
-    for r in &locked {
-        let t: u64 = r["reference_time_ps"].parse().unwrap();
-        let d: f64 = r["delta_ps"].parse().unwrap();
-        let s: f64 = r["sigma_ps"].parse().unwrap();
-        let tr = truth_at(&truth, t);
-        assert!(
-            (d - tr).abs() <= 5.0 * s,
-            "delta {d} vs truth {tr}, sigma {s}"
-        );
-        within += usize::from((d - tr).abs() <= 3.0 * s);
-    }
-    assert!(
-        within as f64 >= 0.95 * locked.len() as f64,
-        "{within} of {} within 3 sigma",
-        locked.len()
-    );
+    assert_locked_within_sigmas(&out.join("estimates-hn.csv"), &truth, 30);
 }
 
 #[test]

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use iceoryx2::prelude::*;
 use skyclock_photons::{Clock, ClockSpec, LinkConfig};
-use skyclock_tests::{read_csv, read_json, truth, truth_at, LinkArgs, Run};
+use skyclock_tests::{assert_locked_within_sigmas, read_json, truth, truth_at, LinkArgs, Run};
 use skyclock_wire::ports::{create_node, message_publisher, open_message_service, DiscardCounter};
 use skyclock_wire::qos::PubSubQos;
 use skyclock_wire::{names, LinkId, RunId, TruthMsg};
@@ -88,31 +88,7 @@ fn an_end_to_end_run_recovers_the_injected_delta_within_three_sigma() {
     // the 1 ps of the check.
     assert!(largest_noise > 10.0, "clock noise {largest_noise} ps");
     // Every locked estimate against the truth at its reference time, within 3 sigma.
-    let est = read_csv(&out.join("estimates-e2e.csv"));
-    let locked: Vec<_> = est.iter().filter(|r| r["status"] == "locked").collect();
-    assert!(
-        locked.len() >= 20,
-        "{} locked of {}",
-        locked.len(),
-        est.len()
-    );
-    let mut within = 0;
-    for r in &locked {
-        let t: u64 = r["reference_time_ps"].parse().unwrap();
-        let d: f64 = r["delta_ps"].parse().unwrap();
-        let s: f64 = r["sigma_ps"].parse().unwrap();
-        let tr = truth_at(&truth, t);
-        assert!(
-            (d - tr).abs() <= 5.0 * s,
-            "delta {d} vs truth {tr}, sigma {s}"
-        );
-        within += usize::from((d - tr).abs() <= 3.0 * s);
-    }
-    assert!(
-        within as f64 >= 0.95 * locked.len() as f64,
-        "{within} of {} within 3 sigma",
-        locked.len()
-    );
+    assert_locked_within_sigmas(&out.join("estimates-e2e.csv"), &truth, 20);
     let last = report["links"][0]["delta_est_ps"].as_f64().unwrap();
     let t_last = report["links"][0]["reference_time_ps"].as_u64().unwrap();
     let sigma = report["links"][0]["sigma_ps"].as_f64().unwrap();

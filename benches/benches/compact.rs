@@ -1,9 +1,10 @@
-//! The compact timestamp encoding (issue 13) on one core: decode and encode rates of a
-//! 65 536-timestamp batch of a Poisson stream at 5e6/s (one channel of the default workload,
-//! 1e7 tags/s per party over two channels), in timestamps/s, next to two references timed in
-//! the same run on the same values: the sum of the raw `Vec<u64>` (the memory-read ceiling) and
-//! a copy of it (what a raw batch costs to move). Prints the bytes per timestamp against the
-//! entropy bound `log2(e / (r 1 ps))` (`compact size: ...`).
+//! The compact timestamp encoding (issue 13) on one core: decode (with and without the AVX-512
+//! kernel) and encode rates of a 65 536-timestamp batch of a Poisson stream at 5e6/s (one
+//! channel of the default workload, 1e7 tags/s per party over two channels), in timestamps/s,
+//! next to two references timed in the same run on the same values: the sum of the raw
+//! `Vec<u64>` (the memory-read ceiling) and a copy of it (what a raw batch costs to move).
+//! Prints the bytes per timestamp against the entropy bound `log2(e / (r 1 ps))`
+//! (`compact size: ...`).
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use std::hint::black_box;
@@ -47,6 +48,13 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             out.clear();
             skyclock_compact::decode(black_box(&bytes), &mut out).unwrap();
+            black_box(out.len())
+        })
+    });
+    g.bench_function("decode_without_avx512_65536_poisson_5e6", |b| {
+        b.iter(|| {
+            out.clear();
+            skyclock_compact::decode_without_avx512(black_box(&bytes), &mut out).unwrap();
             black_box(out.len())
         })
     });

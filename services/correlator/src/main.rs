@@ -359,7 +359,7 @@ fn run(args: Args) -> Result<()> {
     loop {
         if args.busy_poll {
             spins += 1;
-            if spins % 4096 == 0 && node.wait(Duration::ZERO).is_err() {
+            if spins.is_multiple_of(4096) && node.wait(Duration::ZERO).is_err() {
                 break;
             }
         } else if !subs.wait(&node, &waitset, Duration::from_millis(100))? {

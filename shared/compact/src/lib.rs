@@ -20,7 +20,10 @@
 //!
 //! Decoding walks the set bits of the high vector (`trailing_zeros`, then clear the lowest
 //! bit): the `i`-th set bit at position `p` gives `h_i = p - i`, and `x_i = base + (h_i << L |
-//! low_i)`. No prefix sum, no branch per value but the loop's.
+//! low_i)`. No prefix sum, no branch per value but the loop's. On a CPU with AVX-512 (VBMI2)
+//! the decoder does the same eight values at a time, with no branch per value at all: a
+//! `vpcompressb` per high word, a `vpermb` per eight low fields (see `avx512`); a test holds
+//! it to the plain decoder's values at every width.
 //!
 //! # The layout (little-endian)
 //!
@@ -251,6 +254,17 @@ fn header(data: &[u8]) -> Result<Header, CompactError> {
 /// Decodes one batch (exactly `data`, no trailing bytes), appending its values to `out`.
 /// Every malformed input is an error (see the module docs); `out` is then left as it was.
 pub fn decode(data: &[u8], out: &mut Vec<u64>) -> Result<(), CompactError> {
+    decode_on(data, out, true)
+}
+
+/// [`decode`] without the AVX-512 kernel (the AVX2 or plain build only), for benchmarks that
+/// show what a CPU without AVX-512 gets. Same checks, same values.
+#[doc(hidden)]
+pub fn decode_without_avx512(data: &[u8], out: &mut Vec<u64>) -> Result<(), CompactError> {
+    decode_on(data, out, false)
+}
+
+fn decode_on(data: &[u8], out: &mut Vec<u64>, avx512: bool) -> Result<(), CompactError> {
     let h = header(data)?;
     if data.len() < h.total {
         return Err(CompactError::Truncated {
@@ -313,7 +327,7 @@ pub fn decode(data: &[u8], out: &mut Vec<u64>) -> Result<(), CompactError> {
     out.reserve(n);
     let start = out.len();
     out.resize(start + n, 0);
-    let sorted = unpack(body, high_start, l, h.base, &mut out[start..]);
+    let sorted = unpack(body, high_start, l, h.base, &mut out[start..], avx512);
     if !sorted {
         out.truncate(start);
         return Err(CompactError::Bad {
@@ -339,12 +353,25 @@ pub fn decode(data: &[u8], out: &mut Vec<u64>) -> Result<(), CompactError> {
 /// (plus the base), then the high parts from the set bits of the high vector (which starts at
 /// word `high_start` of `body` and holds exactly `dst.len()` set bits), then the order check.
 /// Returns whether the values came out sorted and at or above `base` (a value that wrapped
-/// past 2^64 lands below the one before it, or below the base). Runs a build with BMI1, BMI2,
-/// POPCNT and AVX2 where the CPU has them (one-uop `blsr`, `tzcnt`, `shrx`, `shlx`; a vector
+/// past 2^64 lands below the one before it, or below the base). Runs the AVX-512 decode for
+/// `1 <= L <= 56` where the CPU has AVX-512 VBMI2 (unless `avx512` is false), else a build with BMI1, BMI2, POPCNT and
+/// AVX2 where the CPU has them (one-uop `blsr`, `tzcnt`, `shrx`, `shlx`; a vector
 /// order check), else the plain build of the same code.
-fn unpack(body: &[u8], high_start: usize, l: u32, base: u64, dst: &mut [u64]) -> bool {
+fn unpack(
+    body: &[u8],
+    high_start: usize,
+    l: u32,
+    base: u64,
+    dst: &mut [u64],
+    avx512: bool,
+) -> bool {
     #[cfg(target_arch = "x86_64")]
     {
+        if avx512 && (1..=56).contains(&l) && avx512::available() {
+            // SAFETY: the CPU has every feature `avx512::unpack` enables (checked just above);
+            // its other requirements are this function's (a checked batch).
+            return unsafe { avx512::unpack(body, high_start, l, base, dst) };
+        }
         if std::arch::is_x86_feature_detected!("bmi1")
             && std::arch::is_x86_feature_detected!("bmi2")
             && std::arch::is_x86_feature_detected!("avx2")
@@ -362,6 +389,118 @@ fn unpack(body: &[u8], high_start: usize, l: u32, base: u64, dst: &mut [u64]) ->
 #[target_feature(enable = "bmi1,bmi2,avx2")]
 unsafe fn unpack_fast(body: &[u8], high_start: usize, l: u32, base: u64, dst: &mut [u64]) -> bool {
     unpack_with(body, high_start, l, base, dst)
+}
+
+/// The decode on AVX-512 (F, BW, VBMI, VBMI2): 8 values per instruction, no branch per value.
+///
+/// - The high vector, one 64-bit word at a time: `vpcompressb` of the byte indices 0 to 63
+///   under the word as a mask gives the positions of its set bits (Lemire et al., "Parsing
+///   gigabytes of JSON per second", VLDB J. 2019, and its successors decode bitmaps this way);
+///   widened to u64 lanes, plus the word's first bit and minus the values' indices, they are the
+///   high parts `h_i = p_i - i`, stored with a lane mask (never past the `n` slots).
+/// - The low bits, eight values (exactly `L` bytes) at a time: one 64-byte load, `vpermb` puts
+///   each value's 8 bytes in its lane, `vpsrlvq` and a mask cut its field, and
+///   `(h << L | low) + base` is the value.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    /// Whether this CPU runs [`unpack`].
+    pub(super) fn available() -> bool {
+        std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512vbmi")
+            && std::arch::is_x86_feature_detected!("avx512vbmi2")
+            && std::arch::is_x86_feature_detected!("popcnt")
+    }
+
+    /// [`super::unpack_with`] for `1 <= l <= 56`, same contract and result.
+    ///
+    /// # Safety
+    ///
+    /// The CPU has AVX-512 F, BW, VBMI and VBMI2 and POPCNT ([`available`]), and the batch is
+    /// checked: `body` holds the low words then the high vector from word `high_start` on, with
+    /// exactly `dst.len()` set bits, and `dst.len() > 0`.
+    #[target_feature(enable = "avx512f,avx512bw,avx512vbmi,avx512vbmi2,popcnt")]
+    pub(super) unsafe fn unpack(
+        body: &[u8],
+        high_start: usize,
+        l: u32,
+        base: u64,
+        dst: &mut [u64],
+    ) -> bool {
+        debug_assert!((1..=56).contains(&l) && !dst.is_empty());
+        let n = dst.len();
+        let bytes: [u8; 64] = std::array::from_fn(|k| k as u8);
+        // SAFETY (every load and store on a local array below): it is 64 bytes long.
+        let byte_index = unsafe { _mm512_loadu_si512(bytes.as_ptr().cast()) };
+        let lane = _mm512_set_epi64(7, 6, 5, 4, 3, 2, 1, 0);
+        let mut positions = [0u8; 64];
+        let mut i = 0usize;
+        for (k, chunk) in body[8 * high_start..].chunks_exact(8).enumerate() {
+            let w = u64::from_le_bytes(chunk.try_into().expect("8 bytes"));
+            let c = w.count_ones() as usize;
+            let packed = _mm512_maskz_compress_epi8(w, byte_index);
+            // SAFETY: see above.
+            unsafe { _mm512_storeu_si512(positions.as_mut_ptr().cast(), packed) };
+            // h = 64 k + position - (i + m + lane) for the m-th set bit of the word.
+            let mut first = _mm512_sub_epi64(_mm512_set1_epi64((64 * k - i) as i64), lane);
+            let mut m = 0;
+            while m < c {
+                // SAFETY: m < c <= 64, and the 8 bytes read from m stay inside `positions`
+                // when m <= 56, which holds as m is a multiple of 8 below 64.
+                let eight = unsafe { _mm_loadl_epi64(positions.as_ptr().add(m).cast()) };
+                let h = _mm512_add_epi64(_mm512_cvtepu8_epi64(eight), first);
+                let keep = if c - m >= 8 {
+                    0xFF
+                } else {
+                    (1u8 << (c - m)) - 1
+                };
+                // SAFETY: lane j is stored only when m + j < c, and i + c <= n: the high
+                // vector holds n set bits.
+                unsafe { _mm512_mask_storeu_epi64(dst.as_mut_ptr().add(i + m).cast(), keep, h) };
+                first = _mm512_sub_epi64(first, _mm512_set1_epi64(8));
+                m += 8;
+            }
+            i += c;
+        }
+        debug_assert_eq!(i, n);
+        let lu = l as usize;
+        let pick: [u8; 64] = std::array::from_fn(|k| ((k / 8 * lu) / 8 + k % 8) as u8);
+        // SAFETY: see above (64 bytes).
+        let pick = unsafe { _mm512_loadu_si512(pick.as_ptr().cast()) };
+        let shift: [u64; 8] = std::array::from_fn(|j| ((j * lu) & 7) as u64);
+        // SAFETY: see above (8 u64).
+        let shift = unsafe { _mm512_loadu_si512(shift.as_ptr().cast()) };
+        let mask = _mm512_set1_epi64((u64::MAX >> (64 - l)) as i64);
+        let basev = _mm512_set1_epi64(base as i64);
+        let count = _mm_cvtsi64_si128(i64::from(l));
+        // A group's 64-byte load must stay inside `body`; the last groups go the scalar way.
+        let vector_groups = (n / 8).min(body.len().saturating_sub(64) / lu + 1);
+        let vector_groups = if body.len() < 64 { 0 } else { vector_groups };
+        for g in 0..vector_groups {
+            // SAFETY: g L + 64 <= body.len() (vector_groups above) and 8 g + 8 <= n.
+            let raw = unsafe { _mm512_loadu_si512(body.as_ptr().add(g * lu).cast()) };
+            let low = _mm512_and_si512(
+                _mm512_srlv_epi64(_mm512_permutexvar_epi8(pick, raw), shift),
+                mask,
+            );
+            let at = dst[8 * g..8 * g + 8].as_mut_ptr();
+            // SAFETY: `at` starts 8 u64 of `dst`.
+            let h = unsafe { _mm512_loadu_si512(at.cast()) };
+            let x = _mm512_add_epi64(_mm512_or_si512(_mm512_sll_epi64(h, count), low), basev);
+            // SAFETY: as the load.
+            unsafe { _mm512_storeu_si512(at.cast(), x) };
+        }
+        let low_mask = u64::MAX >> (64 - l);
+        for (k, d) in dst.iter_mut().enumerate().skip(8 * vector_groups) {
+            let bit = k * lu;
+            let w = u64::from_le_bytes(body[bit >> 3..(bit >> 3) + 8].try_into().expect("8 bytes"));
+            *d = base.wrapping_add((*d << l) | ((w >> (bit & 7)) & low_mask));
+        }
+        let down = dst.windows(2).fold(false, |down, w| down | (w[1] < w[0]));
+        !down && dst[0] >= base
+    }
 }
 
 #[inline(always)]
@@ -494,6 +633,69 @@ mod tests {
             );
         }
         assert!((poisson_entropy_bits(5e6) - 19.05).abs() < 0.01);
+    }
+
+    /// The AVX-512 decode gives the plain one's values, bit for bit, at every low width it
+    /// takes (1 to 56), at counts around its 8-lane groups, and on batches shorter than its
+    /// 64-byte loads; and both reject the same unsorted low bits. Skipped (and says so) on a
+    /// CPU without AVX-512 VBMI2.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx512_decode_equals_the_plain_one() {
+        if !avx512::available() {
+            eprintln!("skipped: this CPU has no AVX-512 VBMI2");
+            return;
+        }
+        let (mut checked, mut unsorted) = (0, 0);
+        for l_goal in 1..=56u32 {
+            for n in [1usize, 2, 7, 8, 9, 15, 16, 17, 63, 64, 65, 127, 300, 1000] {
+                // Gaps about 2^l_goal, so that L lands at or near l_goal.
+                let mut s = u64::from(l_goal) * 7919 + n as u64;
+                let mut t = 1u64 << 20;
+                let v: Vec<u64> = (0..n)
+                    .map(|_| {
+                        s = s
+                            .wrapping_mul(6364136223846793005)
+                            .wrapping_add(1442695040888963407);
+                        t += (s >> 11) % (2u64 << l_goal);
+                        t
+                    })
+                    .collect();
+                let bytes = encode(&v).unwrap();
+                let h = header(&bytes).unwrap();
+                if !(1..=56).contains(&h.l) {
+                    continue;
+                }
+                let body = &bytes[HEADER_BYTES..];
+                let high_start = (h.n * u64::from(h.l)).div_ceil(64) as usize;
+                let (mut plain, mut fast) = (vec![0; n], vec![0; n]);
+                assert!(unpack_with(body, high_start, h.l, h.base, &mut plain));
+                // SAFETY: the CPU has the features (checked above); the batch is `encode`'s.
+                assert!(unsafe { avx512::unpack(body, high_start, h.l, h.base, &mut fast) });
+                assert_eq!(plain, v, "plain, L {} n {n}", h.l);
+                assert_eq!(fast, v, "AVX-512, L {} n {n}", h.l);
+                // The first two values in one high bucket, the first's low bits all ones and
+                // the second's zero: unsorted, and both say so.
+                if n >= 2 && body[8 * high_start] & 0b11 == 0b11 {
+                    let mut bad = body.to_vec();
+                    for bit in 0..2 * h.l as usize {
+                        let one = bit < h.l as usize;
+                        bad[bit / 8] =
+                            (bad[bit / 8] & !(1 << (bit % 8))) | (u8::from(one) << (bit % 8));
+                    }
+                    let a = unpack_with(&bad, high_start, h.l, h.base, &mut plain);
+                    // SAFETY: as above; the high vector is unchanged.
+                    let b = unsafe { avx512::unpack(&bad, high_start, h.l, h.base, &mut fast) };
+                    assert_eq!((a, b), (false, false), "L {} n {n}", h.l);
+                    unsorted += 1;
+                }
+                checked += 1;
+            }
+        }
+        assert!(
+            checked > 600 && unsorted > 100,
+            "{checked} shapes, {unsorted} unsorted"
+        );
     }
 
     /// Every single-bit flip and every truncation of a valid batch is an error, never a panic

@@ -543,7 +543,7 @@ impl Ensemble {
             }
         }
         self.predictions += 1;
-        if self.predictions % PROJECT_EVERY == 0 {
+        if self.predictions.is_multiple_of(PROJECT_EVERY) {
             let keys: Vec<usize> = self.comps.keys().copied().collect();
             for k in keys {
                 self.regauge(k);

@@ -445,7 +445,7 @@ fn chunk_crc(chunk: &[u8]) -> u32 {
 }
 
 fn pad8(out: &mut Vec<u8>) {
-    while out.len() % 8 != 0 {
+    while !out.len().is_multiple_of(8) {
         out.push(0);
     }
 }
@@ -843,7 +843,7 @@ fn parse_header(data: &[u8]) -> Result<(Vec<(String, String)>, usize), ReadError
     let len = u32_at(data, 12, "the header length (u32)")? as usize;
     let crc = u32_at(data, 16, "the header CRC32 (u32)")?;
     let count = u32_at(data, 20, "the number of header entries (u32)")?;
-    if len < HEADER_FIXED_BYTES || len % 8 != 0 || len > HEADER_MAX_BYTES {
+    if len < HEADER_FIXED_BYTES || !len.is_multiple_of(8) || len > HEADER_MAX_BYTES {
         return Err(ReadError::BadChunk {
             offset: 12,
             expected: "a header length that is a multiple of 8, from 24 to 16 MiB",

@@ -50,7 +50,7 @@ pub fn checksum(batch: &[u64]) -> u64 {
 /// The checksum batch `seq` of `n` timestamps must have, in closed form.
 pub fn expected_checksum(seq: u64, n: usize) -> u64 {
     let n = n as u64;
-    let pairs = if n % 2 == 0 {
+    let pairs = if n.is_multiple_of(2) {
         (n / 2).wrapping_mul(n.wrapping_sub(1))
     } else {
         n.wrapping_mul(n.wrapping_sub(1) / 2)

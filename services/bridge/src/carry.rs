@@ -109,6 +109,9 @@ struct ExportStream {
     had_publisher: bool,
     last: Option<BatchHeader>,
     encode_errors: u64,
+    /// Each batch's age when this bridge read it: from the source's publication to the read,
+    /// on this host's monotonic clock, ns.
+    read_age: Latency,
 }
 
 struct ExportParty {
@@ -160,6 +163,7 @@ impl Exports {
                     had_publisher: false,
                     last: None,
                     encode_errors: 0,
+                    read_age: Latency::default(),
                 });
             }
             out.push(ExportParty {
@@ -261,6 +265,7 @@ impl Exports {
                 v["encode_errors"] = json!(s.encode_errors);
                 v["ended"] = json!(s.ended);
                 v["far_side_listened"] = json!(p.beacon_epoch.is_some());
+                v["read_age_ns"] = percentiles_json(&s.read_age);
                 out.push(v);
             }
         }
@@ -321,8 +326,9 @@ impl ExportStream {
         while let Some(sample) = subscriber.receive().map_err(iox("receive a batch"))? {
             let header = *sample.user_header();
             // The source's publication on this host's realtime clock, from the batch's age.
-            let published_realtime_ns =
-                realtime_ns().saturating_sub(monotonic_ns().saturating_sub(header.publish_time_ns));
+            let age_ns = monotonic_ns().saturating_sub(header.publish_time_ns);
+            self.read_age.record(age_ns);
+            let published_realtime_ns = realtime_ns().saturating_sub(age_ns);
             if self.seq.observe(header.epoch, header.sequence) == Arrival::Stale {
                 continue;
             }
@@ -627,14 +633,10 @@ impl Imports {
                 streams.push(v);
             }
         }
-        let l = self.latency.percentiles();
         json!({
             "streams": streams,
             "discarded_for_slow_subscribers": self.discards.get(),
-            "one_way_latency_ns": {
-                "p50": l.p50_ns, "p90": l.p90_ns, "p99": l.p99_ns, "p999": l.p999_ns,
-                "max": l.max_ns, "count": l.count,
-            },
+            "one_way_latency_ns": percentiles_json(&self.latency),
         })
     }
 }
@@ -749,4 +751,13 @@ impl ImportStream {
         }
         Ok(())
     }
+}
+
+/// A latency's percentiles as the reports give them, ns.
+pub fn percentiles_json(latency: &Latency) -> Value {
+    let l = latency.percentiles();
+    json!({
+        "p50": l.p50_ns, "p90": l.p90_ns, "p99": l.p99_ns, "p999": l.p999_ns,
+        "max": l.max_ns, "count": l.count,
+    })
 }

@@ -56,6 +56,7 @@ use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
 use iceoryx2_link::Link;
 use iceoryx2_link_tunnel::Tunnel;
 use serde_json::json;
+use skyclock_pipeline::latency::Latency;
 use skyclock_service::main_with;
 use skyclock_wire::ports::{create_node, remove_dead_nodes};
 use skyclock_wire::{names, LinkId, Party, RunId};
@@ -119,8 +120,10 @@ struct Args {
     /// what it holds, s.
     #[arg(long, default_value_t = 1.0)]
     linger_s: f64,
-    /// How long one loop waits for the carrier before it polls the local streams again, us:
-    /// the most an exported batch waits in shared memory.
+    /// How long one loop waits for the carrier before it polls the local streams again, us.
+    /// The wait is the link listener's socket timeout, which Linux counts in jiffies: it
+    /// lasts at least one (4 ms at CONFIG_HZ=250), whatever smaller value is given, and that
+    /// is most of what an exported batch waits in shared memory (docs/hosts.md).
     #[arg(long, default_value_t = 200)]
     poll_us: u64,
     /// How often to run the link's discovery (local and remote services), ms.
@@ -273,6 +276,10 @@ fn run(args: Args) -> Result<()> {
     let mut last_stats = started;
     let mut discover_errors = 0u64;
     let mut propagate_errors = 0u64;
+    // Where a loop's time goes (the wait for the carrier excluded): the link's propagation,
+    // and the whole loop body, ns.
+    let (mut propagate_time, mut loop_time) = (Latency::default(), Latency::default());
+    let nanos = |d: Duration| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX);
     let mut stop_reason = "signal";
     loop {
         if ports_node.wait(Duration::ZERO).is_err() {
@@ -294,11 +301,15 @@ fn run(args: Args) -> Result<()> {
             last_discover = Some(now);
         }
         exports.poll(&ports_node)?;
+        let propagating = Instant::now();
         if let Err(e) = link.propagate() {
             propagate_errors += 1;
             warn!("link propagation failed ({e}); retrying");
         }
+        let imports_polled = Instant::now();
+        propagate_time.record(nanos(imports_polled - propagating));
         imports.poll(&ports_node, now)?;
+        loop_time.record(nanos(imports_polled.elapsed() + (imports_polled - now)));
         if let Some(every) = stats_every {
             if now.duration_since(last_stats) >= every {
                 info!(
@@ -338,6 +349,8 @@ fn run(args: Args) -> Result<()> {
             "wall_s": started.elapsed().as_secs_f64(),
             "discover_errors": discover_errors,
             "propagate_errors": propagate_errors,
+            "propagate_ns": carry::percentiles_json(&propagate_time),
+            "loop_body_ns": carry::percentiles_json(&loop_time),
             "exports": exports.report(),
             "imports": imports.report(),
         });

@@ -15,6 +15,7 @@ mod inspect;
 mod link;
 mod nmin;
 mod paper;
+mod passes;
 mod plot;
 mod shadow;
 mod trace;
@@ -69,6 +70,10 @@ enum Command {
     /// An emulated clock (a datasheet preset): its correction R(t) - t (ps) over true time
     /// (s), or its overlapping Allan deviation next to the preset's nominal curve.
     Clock(clock::Args),
+    /// The passes of real satellites (TLE or OMM, SGP4) over a station on the WGS84
+    /// ellipsoid: AOS, TCA, LOS, the highest elevation, the least range and the instant of
+    /// zero range rate (the best precision), in UTC, as a table or JSON lines.
+    Passes(passes::Args),
     /// Prints a scenario as TOML with every field and its value (a starting point for a file).
     Scenario(common::ScenarioArgs),
 }
@@ -87,6 +92,7 @@ fn main() -> std::process::ExitCode {
         Command::Convert(a) => convert::run(a),
         Command::Correlate(a) => correlate::run(a),
         Command::Clock(a) => clock::run(a),
+        Command::Passes(a) => passes::run(a),
         Command::Scenario(a) => common::print_scenario(a),
     };
     match result {

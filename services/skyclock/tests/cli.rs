@@ -459,3 +459,94 @@ fn calibrate_writes_tables_json_and_png() {
     let png = std::fs::read(d.join("calibration.png")).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
 }
+
+/// `skyclock passes --format json` prints one object per pass with the fields, and
+/// its passes are Skyfield's (the library's fixture, shared/sky/tests/fixtures): times within
+/// 1 s, ranges within 0.1 %.
+#[test]
+fn passes_print_one_json_object_per_pass_as_skyfield_finds_them() {
+    let fixture: serde_json::Value = serde_json::from_str(include_str!(
+        "../../../shared/sky/tests/fixtures/passes_skyfield.json"
+    ))
+    .unwrap();
+    let dir = temp_dir("passes");
+    let tle = dir.join("iss.tle");
+    let lines: Vec<&str> = fixture["tle"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l.as_str().unwrap())
+        .collect();
+    std::fs::write(&tle, lines.join("\n") + "\n").unwrap();
+    let madrid = &fixture["stations"][1];
+    assert_eq!(madrid["name"], "Madrid");
+    let out = ok(&[
+        "passes",
+        "--tle",
+        tle.to_str().unwrap(),
+        "--station",
+        "Madrid",
+        "--from",
+        fixture["from_utc"].as_str().unwrap(),
+        "--hours",
+        "24",
+        "--min-elevation-deg",
+        "10",
+        "--mode",
+        "improved",
+        "--format",
+        "json",
+    ]);
+    let rows: Vec<serde_json::Value> = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let want = madrid["passes"].as_array().unwrap();
+    assert_eq!(rows.len(), want.len());
+    let utc = |v: &serde_json::Value| skyclock_sky::orbit::parse_utc(v.as_str().unwrap()).unwrap();
+    for (r, w) in rows.iter().zip(want) {
+        for key in [
+            "satellite",
+            "aos_utc",
+            "tca_utc",
+            "los_utc",
+            "max_elevation_deg",
+            "min_range_m",
+            "zero_range_rate_utc",
+        ] {
+            assert!(r.get(key).is_some(), "no {key} in {r}");
+        }
+        assert_eq!(r["satellite"], "ISS (ZARYA)");
+        for (ours, theirs) in [
+            ("aos_utc", "aos_utc"),
+            ("los_utc", "los_utc"),
+            ("tca_utc", "min_range_utc"),
+            ("zero_range_rate_utc", "min_range_utc"),
+            ("max_elevation_utc", "culmination_utc"),
+        ] {
+            let dt = (utc(&r[ours]) - utc(&w[theirs])).to_seconds().abs();
+            assert!(dt < 1.0, "{ours}: {} against {}", r[ours], w[theirs]);
+        }
+        let range = r["min_range_m"].as_f64().unwrap() / w["min_range_m"].as_f64().unwrap();
+        assert!((range - 1.0).abs() < 1e-3, "{range}");
+    }
+    // A bad checksum names its line and column, and the sums.
+    let bad = dir.join("bad.tle");
+    std::fs::write(&bad, lines.join("\n").replace("0  5082", "0  5083")).unwrap();
+    let out = skyclock(&[
+        "passes",
+        "--tle",
+        bad.to_str().unwrap(),
+        "--station",
+        "Madrid",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        err.contains(
+            "TLE line 2, column 69: bad checksum: the line says 3, its columns 1-68 sum to 2"
+        ),
+        "{err}"
+    );
+}

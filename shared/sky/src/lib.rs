@@ -32,6 +32,7 @@ pub mod geometry;
 pub mod inter_orbit;
 pub mod link;
 pub mod network;
+pub mod orbit;
 pub mod scenario;
 pub mod shadow;
 pub mod trace;

@@ -685,6 +685,16 @@ const EXAMPLES: &[Example] = &[
         check: Some(path_export),
     },
     Example {
+        cmd: r#"printf '%s\n' "ISS (ZARYA)" "1 25544U 98067A   14020.93268519  .00009878  00000-0  18200-3 0  5082" "2 25544  51.6498 109.4756 0003572  55.9686 274.8005 15.49815350868473" > out/iss.tle"#,
+        deadline_s: 60,
+        check: Some(iss_tle),
+    },
+    Example {
+        cmd: "skyclock passes --tle out/iss.tle --station Madrid --from 2014-01-21 --hours 12",
+        deadline_s: 60,
+        check: Some(exact),
+    },
+    Example {
         cmd: "skyclock scenario --scenario out/two-orbits.toml",
         deadline_s: 60,
         check: Some(scenario_file),
@@ -859,6 +869,22 @@ const EXAMPLES: &[Example] = &[
 /// The output is the README's sample, exactly.
 fn exact(_: &mut Ctx, d: &Done) {
     d.assert_sample_exact();
+}
+
+/// The README's TLE: three lines, the same element set as the library's Skyfield fixture.
+fn iss_tle(ctx: &mut Ctx, _: &Done) {
+    let text = std::fs::read_to_string(ctx.path("out/iss.tle")).unwrap();
+    let fixture: Value = serde_json::from_str(include_str!(
+        "../../shared/sky/tests/fixtures/passes_skyfield.json"
+    ))
+    .unwrap();
+    let want: Vec<&str> = fixture["tle"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l.as_str().unwrap())
+        .collect();
+    assert_eq!(text.lines().collect::<Vec<_>>(), want);
 }
 
 fn quick_start(ctx: &mut Ctx, d: &Done) {

@@ -197,18 +197,18 @@ pub fn run(a: Args) -> Result<()> {
                 rows.len()
             );
             println!(
-                "{:<24} {:<24} {:<24} {:<24} {:>7} {:>9} {:>13}",
+                "{:<24} {:<24} {:<24} {:<24} {:>7} {:>10} {:>13}",
                 "satellite",
                 "AOS (UTC)",
                 "TCA (UTC)",
                 "LOS (UTC)",
                 "dur s",
-                "max el °",
+                "max el deg",
                 "min range km"
             );
             for r in &rows {
                 println!(
-                    "{:<24} {:<24} {:<24} {:<24} {:>7.0} {:>9.2} {:>13.1}{}",
+                    "{:<24} {:<24} {:<24} {:<24} {:>7.0} {:>10.2} {:>13.1}{}",
                     r.satellite,
                     r.aos_utc,
                     r.tca_utc,

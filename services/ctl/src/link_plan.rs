@@ -34,6 +34,10 @@ pub struct LinkPlanArgs {
     /// Start of the plan, s of sim time.
     #[arg(long, default_value_t = 0.0)]
     at_s: f64,
+    /// The same start as UTC (2026-12-25T12:00:00Z), instead of --at-s: seconds after the
+    /// scenario's `time.epoch_utc` (elapsed, leap seconds counted).
+    #[arg(long, value_name = "UTC", conflicts_with = "at_s")]
+    at: Option<String>,
     /// Length of the plan, s.
     #[arg(long, default_value_t = 86_400.0)]
     duration_s: f64,
@@ -90,11 +94,15 @@ pub fn sky_connected_fraction_pct(day: &DayAnalysis, tau_s: f64) -> Result<f64> 
 /// per line; the schedule's summary goes to stderr.
 pub fn link_plan(a: &LinkPlanArgs) -> Result<()> {
     let scenario = skyclock_world::load_scenario(&a.scenario)?;
-    let day = pair_day(&scenario, &a.pair, a.at_s, a.duration_s)?;
+    let at_s = scenario
+        .time
+        .resolve_at_s(a.at_s, a.at.as_deref())
+        .context("--at")?;
+    let day = pair_day(&scenario, &a.pair, at_s, a.duration_s)?;
     let (session_s, period_s) = run_schedule(&scenario, a.session_s, a.session_period_s);
     let session_s = session_s.unwrap_or(SessionSchedule::default().session_s);
     let p = ScheduleParams {
-        start_s: a.at_s,
+        start_s: at_s,
         duration_s: a.duration_s,
         session_s,
         period_s,

@@ -78,6 +78,10 @@ struct Args {
     /// Sim time the run starts at, s after the scenario epoch.
     #[arg(long, default_value_t = 16_075.0)]
     at_s: f64,
+    /// The same start as UTC (2026-12-25T12:00:00Z), instead of --at-s: seconds after the
+    /// scenario's `time.epoch_utc` (elapsed, leap seconds counted).
+    #[arg(long, value_name = "UTC", conflicts_with = "at_s")]
+    at: Option<String>,
     /// Duration of the run, s; states cover it plus the lead and a step on each side.
     #[arg(long, default_value_t = 20.0)]
     duration_s: f64,
@@ -226,6 +230,13 @@ fn session_msgs(links: &[LinkSpec], sessions: &[Vec<Session>]) -> Result<Vec<(f6
 fn run(args: Args) -> Result<()> {
     let run_id = RunId::new(&args.run_id).context("--run-id")?;
     let scenario = skyclock_world::load_scenario(&args.scenario)?;
+    let args = Args {
+        at_s: scenario
+            .time
+            .resolve_at_s(args.at_s, args.at.as_deref())
+            .context("--at")?,
+        ..args
+    };
     let constellation = Constellation::new(&scenario);
     let plan = args
         .plan

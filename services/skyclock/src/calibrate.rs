@@ -59,6 +59,10 @@ pub struct Args {
     /// Further instants to scan, true time in s (comma-separated).
     #[arg(long, value_delimiter = ',', value_name = "S")]
     pub at_s: Vec<f64>,
+    /// Further instants as UTC (comma-separated; 2026-12-25T12:00:00Z), converted through
+    /// the scenario's `time.epoch_utc` (elapsed seconds, leap seconds counted).
+    #[arg(long, value_delimiter = ',', value_name = "UTC")]
+    pub at: Vec<String>,
     /// Span lengths on B's clock, ms (comma-separated), each centred on the instant.
     #[arg(long, value_delimiter = ',', default_values_t = [10.0, 30.0, 100.0, 300.0, 1000.0], value_name = "MS")]
     pub spans_ms: Vec<f64>,
@@ -180,6 +184,10 @@ pub fn run(a: Args) -> Result<()> {
             );
         }
         instants.extend(a.at_s.iter().map(|&t| instant_at(&scenario, &link, t)));
+        for utc in &a.at {
+            let t = scenario.time.seconds_at_utc(utc).context("--at")?;
+            instants.push(instant_at(&scenario, &link, t));
+        }
         for inst in instants {
             for &span_ms in &a.spans_ms {
                 points.push(CalibrationPoint {

@@ -1,7 +1,7 @@
 //! `skyclock link`: emulate one link at one moment, correlate, and print the truth next to the
 //! estimate and the sky model's predicted t_bin.
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use skyclock_experiments::{run_link, LinkExperiment, LinkOutcome};
 use skyclock_sky::{Link, SatId, Station};
@@ -32,6 +32,10 @@ pub struct Args {
     /// Start of the acquisition, s after the scenario epoch (true time).
     #[arg(long, default_value_t = 16_000.0, value_name = "S")]
     pub at_s: f64,
+    /// The same instant as UTC (2026-12-25T12:00:00Z, 2026-12-25 12:00:00), instead of
+    /// --at-s: seconds after the scenario's `time.epoch_utc` (elapsed, leap seconds counted).
+    #[arg(long, value_name = "UTC", conflicts_with = "at_s")]
+    pub at: Option<String>,
     /// Acquisition length on B's clock, ms. Short windows on the weak uplink may not reach a
     /// significant peak; the status then says so.
     #[arg(long, default_value_t = 20.0, value_name = "MS")]
@@ -77,6 +81,13 @@ struct Json {
 /// Runs `skyclock link`.
 pub fn run(a: Args) -> Result<()> {
     let scenario = common::load_scenario(&a.scenario)?;
+    let a = Args {
+        at_s: scenario
+            .time
+            .resolve_at_s(a.at_s, a.at.as_deref())
+            .context("--at")?,
+        ..a
+    };
     let station = Station::parse(&a.station, &scenario)?;
     let c = skyclock_sky::Constellation::new(&scenario);
     let sat = c.check(SatId::parse(&a.sat)?)?;

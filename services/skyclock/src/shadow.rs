@@ -24,6 +24,10 @@ pub struct Args {
     /// The instant t, seconds after the scenario epoch.
     #[arg(long, default_value_t = 0.0, value_name = "S")]
     pub at_s: f64,
+    /// The same instant as UTC (2026-12-25T12:00:00Z, 2026-12-25 12:00:00), instead of
+    /// --at-s: seconds after the scenario's `time.epoch_utc` (elapsed, leap seconds counted).
+    #[arg(long, value_name = "UTC", conflicts_with = "at_s")]
+    pub at: Option<String>,
     /// Satellite clock holdover tau, minutes.
     #[arg(long, default_value_t = 10.0, value_name = "MIN")]
     pub holdover_min: f64,
@@ -48,6 +52,13 @@ pub struct Args {
 /// Runs `skyclock shadow`.
 pub fn run(a: Args) -> Result<()> {
     let scenario = common::load_scenario(&a.scenario)?;
+    let a = Args {
+        at_s: scenario
+            .time
+            .resolve_at_s(a.at_s, a.at.as_deref())
+            .context("--at")?,
+        ..a
+    };
     if !(a.threshold_ns.is_finite() && a.threshold_ns > 0.0) {
         anyhow::bail!(
             "--threshold-ns {} must be a positive number of ns",

@@ -550,3 +550,54 @@ fn passes_print_one_json_object_per_pass_as_skyfield_finds_them() {
         "{err}"
     );
 }
+
+/// `--at UTC` is `--at-s` counted from the scenario's `time.epoch_utc` (J2000 by default:
+/// 2000-01-01 12:00:00 UTC + 16 000 s = 16:26:40), with a leap second counted: the same
+/// link, byte for byte; and the two flags together are refused.
+#[test]
+fn at_utc_is_at_s_after_the_scenario_epoch() {
+    let by_s = ok(&[
+        "link", "--at-s", "16000", "--acq-ms", "5", "--format", "json",
+    ]);
+    let by_utc = ok(&[
+        "link",
+        "--at",
+        "2000-01-01T16:26:40Z",
+        "--acq-ms",
+        "5",
+        "--format",
+        "json",
+    ]);
+    assert_eq!(by_s.stdout, by_utc.stdout);
+    let dir = temp_dir("epoch");
+    let file = dir.join("leap.toml");
+    // An epoch just before the leap second of 2016-12-31: 16 000 s later on the UTC clock is
+    // 16 001 s of elapsed time.
+    std::fs::write(&file, "[time]\nepoch_utc = \"2016-12-31T20:00:00Z\"\n").unwrap();
+    let f = file.to_str().unwrap();
+    let by_s = ok(&[
+        "link",
+        "--scenario",
+        f,
+        "--at-s",
+        "16001",
+        "--acq-ms",
+        "5",
+        "--format",
+        "json",
+    ]);
+    let by_utc = ok(&[
+        "link",
+        "--scenario",
+        f,
+        "--at",
+        "2017-01-01T00:26:40Z",
+        "--acq-ms",
+        "5",
+        "--format",
+        "json",
+    ]);
+    assert_eq!(by_s.stdout, by_utc.stdout);
+    let both = skyclock(&["link", "--at-s", "1", "--at", "2000-01-01"]);
+    assert!(!both.status.success());
+}

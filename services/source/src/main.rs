@@ -85,6 +85,10 @@ struct Args {
     /// closest approach of New York's first pass of 0:3).
     #[arg(long, default_value_t = 16_075.0)]
     at_s: f64,
+    /// The same start as UTC (2026-12-25T12:00:00Z), instead of --at-s: seconds after the
+    /// scenario's `time.epoch_utc` (elapsed, leap seconds counted).
+    #[arg(long, value_name = "UTC", conflicts_with = "at_s")]
+    at: Option<String>,
     /// Duration on B's clock, s. A emulates its lead (see --offset-range-ms) more on each side.
     #[arg(long, default_value_t = 20.0)]
     duration_s: f64,
@@ -222,6 +226,13 @@ fn run(args: Args) -> Result<()> {
     };
     let run_id = RunId::new(&args.run_id).context("--run-id")?;
     let scenario = skyclock_world::load_scenario(&args.scenario)?;
+    let args = Args {
+        at_s: scenario
+            .time
+            .resolve_at_s(args.at_s, args.at.as_deref())
+            .context("--at")?,
+        ..args
+    };
     let (session_s, period_s) = run_schedule(&scenario, args.session_s, args.session_period_s);
     let inputs: Vec<LinkInput> = match &args.plan {
         Some(path) => {

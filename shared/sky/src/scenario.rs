@@ -297,7 +297,15 @@ pub struct TimeGrid {
     pub step_s: f64,
     /// Duration, s. Default 86 400 (one day). Allowed step_s to 3e7, at most 1e8 steps.
     pub duration_s: f64,
+    /// The UTC instant of t = 0 s, as `2000-01-01T12:00:00Z` (default: J2000). Every
+    /// `--at-s` of the tools counts from it, and every `--at UTC` is converted through it
+    /// (in elapsed seconds, TAI, so a leap second counts). The idealized sky (model.md
+    /// section 2) does not depend on it.
+    pub epoch_utc: String,
 }
+
+/// The default scenario epoch: J2000, 2000-01-01 12:00:00 UTC.
+pub const DEFAULT_EPOCH_UTC: &str = "2000-01-01T12:00:00Z";
 
 impl Default for TimeGrid {
     fn default() -> Self {
@@ -305,6 +313,7 @@ impl Default for TimeGrid {
             start_s: 0.0,
             step_s: 1.0,
             duration_s: 86_400.0,
+            epoch_utc: DEFAULT_EPOCH_UTC.to_string(),
         }
     }
 }
@@ -318,6 +327,31 @@ impl TimeGrid {
     /// Time of grid point `i`, s.
     pub fn time_s(&self, i: usize) -> f64 {
         self.start_s + i as f64 * self.step_s
+    }
+
+    /// The scenario epoch (`epoch_utc`), parsed.
+    pub fn epoch(&self) -> Result<crate::orbit::Epoch, crate::orbit::OrbitError> {
+        crate::orbit::parse_utc(&self.epoch_utc)
+    }
+
+    /// Seconds after the scenario epoch of a UTC instant (elapsed seconds: TAI).
+    pub fn seconds_at_utc(&self, utc: &str) -> Result<f64, crate::orbit::OrbitError> {
+        use hifitime::TimeScale::TAI;
+        let at = crate::orbit::parse_utc(utc)?;
+        Ok((at.to_time_scale(TAI) - self.epoch()?.to_time_scale(TAI)).to_seconds())
+    }
+
+    /// A tool's instant: `--at UTC` when given (converted with [`TimeGrid::seconds_at_utc`]),
+    /// else `--at-s`.
+    pub fn resolve_at_s(
+        &self,
+        at_s: f64,
+        at_utc: Option<&str>,
+    ) -> Result<f64, crate::orbit::OrbitError> {
+        match at_utc {
+            Some(t) => self.seconds_at_utc(t),
+            None => Ok(at_s),
+        }
     }
 }
 
@@ -517,6 +551,13 @@ impl Scenario {
         check("time.start_s", t.start_s, -1e9, 1e9)?;
         check("time.step_s", t.step_s, 1e-3, 3600.0)?;
         check("time.duration_s", t.duration_s, t.step_s, 3e7)?;
+        if t.epoch().is_err() {
+            return Err(ScenarioError::Invalid {
+                field: "time.epoch_utc".into(),
+                value: t.epoch_utc.clone(),
+                expected: "a UTC instant as 2000-01-01T12:00:00Z".into(),
+            });
+        }
         if let Some(sched) = &self.sessions {
             check("sessions.session_s", sched.session_s, 0.01, 86_400.0)?;
             check(
@@ -576,6 +617,27 @@ mod tests {
             s.validate().unwrap();
             assert_eq!(s.stations.len(), 13);
         }
+    }
+
+    /// `--at UTC` counts elapsed seconds from `time.epoch_utc`: a day is 86 400 s, the day
+    /// of the leap second at the end of 2016 86 401 s; a bad epoch names its field.
+    #[test]
+    fn utc_instants_convert_through_the_scenario_epoch() {
+        let mut s = Scenario::default();
+        assert_eq!(s.time.epoch_utc, DEFAULT_EPOCH_UTC);
+        assert_eq!(
+            s.time.seconds_at_utc("2000-01-02T12:00:00Z").unwrap(),
+            86_400.0
+        );
+        assert_eq!(s.time.resolve_at_s(5.0, None).unwrap(), 5.0);
+        s.time.epoch_utc = "2016-12-31T12:00:00Z".into();
+        assert_eq!(
+            s.time.seconds_at_utc("2017-01-01 12:00:00").unwrap(),
+            86_401.0
+        );
+        s.time.epoch_utc = "noon".into();
+        let e = s.validate().unwrap_err();
+        assert!(e.to_string().contains("time.epoch_utc"), "{e}");
     }
 
     #[test]

@@ -42,7 +42,7 @@ fn full_day(c: &mut Criterion) {
 
 /// Element sets of the master clock's 50 satellites: polar, circular, at the scenario's
 /// altitude, its planes and phases (mean motion from Kepler's third law, no drag).
-fn master_clock_elements(s: &Scenario, c: &Constellation) -> Vec<sgp4::Elements> {
+fn master_clock_elements(c: &Constellation) -> Vec<sgp4::Elements> {
     let rev_per_day = c.rate_rad_per_s * 86_400.0 / std::f64::consts::TAU;
     (0..c.len())
         .map(|k| {
@@ -58,7 +58,6 @@ fn master_clock_elements(s: &Scenario, c: &Constellation) -> Vec<sgp4::Elements>
                 "ELEMENT_SET_NO": 999, "REV_AT_EPOCH": 0, "BSTAR": 0.0,
                 "MEAN_MOTION_DOT": 0.0, "MEAN_MOTION_DDOT": 0.0
             });
-            let _ = s;
             serde_json::from_value(omm).expect("an OMM")
         })
         .collect()
@@ -67,7 +66,7 @@ fn master_clock_elements(s: &Scenario, c: &Constellation) -> Vec<sgp4::Elements>
 fn real_orbits(c: &mut Criterion) {
     let scenario = Scenario::builtin("master-clock").expect("built-in scenario");
     let cons = Constellation::new(&scenario);
-    let sats: Vec<Sgp4Sat> = master_clock_elements(&scenario, &cons)
+    let sats: Vec<Sgp4Sat> = master_clock_elements(&cons)
         .iter()
         .map(|e| Sgp4Sat::new(e, Sgp4Mode::Afspc).expect("SGP4 starts"))
         .collect();

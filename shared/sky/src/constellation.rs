@@ -9,7 +9,7 @@ use nalgebra::Vector3;
 
 use crate::catalogue;
 use crate::error::SkyError;
-use crate::scenario::{Scenario, StationSpec};
+use crate::scenario::{Pattern, Scenario, StationSpec};
 
 /// A position and velocity in ECI.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -49,7 +49,8 @@ impl fmt::Display for SatId {
     }
 }
 
-/// The constellation of polar circular orbits (model.md section 2).
+/// The constellation of circular orbits: the paper's polar set or a Walker set (model.md
+/// section 2).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Constellation {
     /// Number of orbits N_orb.
@@ -70,6 +71,10 @@ pub struct Constellation {
     pub phase_rad: f64,
     /// Telescope radius of each satellite, m, indexed by [`Constellation::flat`].
     pub telescope_radius_m: Vec<f64>,
+    /// For the Walker patterns, (sin i, cos i) of the planes' inclination: the phase angle is
+    /// then the argument of latitude u and the plane angle the right ascension of the node.
+    /// `None` for the paper's polar set, whose phase angle is the polar angle.
+    pub inclined: Option<(f64, f64)>,
 }
 
 impl Constellation {
@@ -77,10 +82,23 @@ impl Constellation {
     pub fn new(s: &Scenario) -> Constellation {
         let c = &s.constellation;
         let radius_m = s.earth.radius_m + c.altitude_m;
+        let full = match c.pattern {
+            Pattern::WalkerDelta => std::f64::consts::TAU,
+            Pattern::Polar | Pattern::WalkerStar => std::f64::consts::PI,
+        };
         let spacing = c
             .plane_spacing_deg
             .map(f64::to_radians)
-            .unwrap_or(std::f64::consts::PI / c.orbits as f64);
+            .unwrap_or(full / c.orbits as f64);
+        let (offset_rad, inclined) = match c.pattern {
+            Pattern::Polar => (c.polar_offset_deg.to_radians(), None),
+            // Walker's phasing: each plane f 2 pi / t ahead of the one before.
+            Pattern::WalkerDelta | Pattern::WalkerStar => (
+                c.walker_phasing as f64 * std::f64::consts::TAU
+                    / (c.orbits * c.sats_per_orbit) as f64,
+                Some(c.inclination_deg.to_radians().sin_cos()),
+            ),
+        };
         let mut telescope_radius_m = vec![c.sat_telescope_radius_m; c.orbits * c.sats_per_orbit];
         for o in &c.telescope_overrides {
             if let Ok(id) = SatId::parse(&o.sat) {
@@ -99,9 +117,10 @@ impl Constellation {
             plane_sin_cos: (0..c.orbits)
                 .map(|m| (m as f64 * spacing).sin_cos())
                 .collect(),
-            offset_rad: c.polar_offset_deg.to_radians(),
+            offset_rad,
             phase_rad: c.initial_phase_deg.to_radians(),
             telescope_radius_m,
+            inclined,
         }
     }
 
@@ -154,19 +173,38 @@ impl Constellation {
     }
 
     /// ECI state at time `t_s` (model.md section 2:
-    /// `r = (R_E + h)(sin phi cos th_m, sin phi sin th_m, cos phi)`, `phi = phi0 + w_s t`).
+    /// `r = (R_E + h)(sin phi cos th_m, sin phi sin th_m, cos phi)`, `phi = phi0 + w_s t`; for
+    /// the Walker patterns `phi` is the argument of latitude u and
+    /// `r = (R_E + h)(cos th cos u - sin th cos i sin u, sin th cos u + cos th cos i sin u,
+    /// sin i sin u)`, Vallado 2013 eq. 2-102 for a circular orbit).
     pub fn state(&self, id: SatId, t_s: f64) -> State {
         let phi = self.phase0_rad(id) + self.rate_rad_per_s * t_s;
         self.state_at_angle(id.orbit, phi.sin(), phi.cos())
     }
 
-    /// ECI state for a polar angle given by its sine and cosine (the fast path of the day
-    /// analysis, which rotates the angle incrementally).
+    /// ECI state for a phase angle given by its sine and cosine (the fast path of the day
+    /// analysis, which rotates the angle incrementally): the polar angle of the paper's set,
+    /// the argument of latitude of a Walker set.
     #[inline]
     pub fn state_at_angle(&self, orbit: usize, sin_phi: f64, cos_phi: f64) -> State {
         let (st, ct) = self.plane_sin_cos[orbit];
         let r = self.radius_m;
         let v = r * self.rate_rad_per_s;
+        if let Some((si, ci)) = self.inclined {
+            let (su, cu) = (sin_phi, cos_phi);
+            return State {
+                pos_eci_m: Vector3::new(
+                    r * (ct * cu - st * ci * su),
+                    r * (st * cu + ct * ci * su),
+                    r * si * su,
+                ),
+                vel_eci_mps: Vector3::new(
+                    v * (-ct * su - st * ci * cu),
+                    v * (-st * su + ct * ci * cu),
+                    v * si * cu,
+                ),
+            };
+        }
         State {
             pos_eci_m: Vector3::new(r * sin_phi * ct, r * sin_phi * st, r * cos_phi),
             vel_eci_mps: Vector3::new(v * cos_phi * ct, v * cos_phi * st, -v * sin_phi),
@@ -267,6 +305,68 @@ impl Station {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn walker(pattern: Pattern, planes: usize, per_plane: usize, inc: f64, f: usize) -> Scenario {
+        let mut s = Scenario::builtin("single-orbit").unwrap();
+        s.constellation.pattern = pattern;
+        s.constellation.orbits = planes;
+        s.constellation.sats_per_orbit = per_plane;
+        s.constellation.inclination_deg = inc;
+        s.constellation.walker_phasing = f;
+        s.validate().unwrap();
+        s
+    }
+
+    /// Walker delta 53: 24/3/1 (Walker 1984): nodes 120 degrees apart; each plane's satellite
+    /// k one f 360 / t = 15 degrees of argument of latitude ahead of the plane before's;
+    /// circular (|r| = R, |v| = R w, r.v = 0); prograde (h_z = R^2 w cos i > 0); and no
+    /// satellite above latitude 53 over an orbit, each reaching it.
+    #[test]
+    fn a_walker_delta_has_its_nodes_phases_and_inclination() {
+        let s = walker(Pattern::WalkerDelta, 3, 8, 53.0, 1);
+        let c = Constellation::new(&s);
+        assert!((c.plane_rad[1] - 120f64.to_radians()).abs() < 1e-12);
+        let r = c.radius_m;
+        let w = c.rate_rad_per_s;
+        for k in 0..c.len() {
+            let id = c.id(k);
+            let st = c.state(id, 1234.5);
+            assert!((st.pos_eci_m.norm() - r).abs() < 1e-6);
+            assert!((st.vel_eci_mps.norm() - r * w).abs() < 1e-9);
+            assert!(st.pos_eci_m.dot(&st.vel_eci_mps).abs() < 1e-3);
+            let h = st.pos_eci_m.cross(&st.vel_eci_mps);
+            assert!((h.z - r * r * w * 53f64.to_radians().cos()).abs() < 1e-3 * r * r * w);
+            let max_lat = (0..600)
+                .map(|i| {
+                    let p = c.state(id, i as f64 * c.period_s() / 600.0).pos_eci_m;
+                    (p.z / p.norm()).asin().to_degrees()
+                })
+                .fold(f64::MIN, f64::max);
+            assert!(max_lat <= 53.0 + 1e-9 && max_lat > 52.99, "{id}: {max_lat}");
+        }
+        // Satellite 1 of plane 1 is 15 degrees of u ahead of satellite 1 of plane 0.
+        let du =
+            c.phase0_rad(SatId { orbit: 1, index: 1 }) - c.phase0_rad(SatId { orbit: 0, index: 1 });
+        assert!((du - 15f64.to_radians()).abs() < 1e-12);
+        // At u = 0 a satellite is at its ascending node, on the equator at the node's right
+        // ascension.
+        let star = Constellation::new(&walker(Pattern::WalkerStar, 4, 6, 87.9, 0));
+        assert!((star.plane_rad[1] - 45f64.to_radians()).abs() < 1e-12);
+        let node = star.state_at_angle(1, 0.0, 1.0).pos_eci_m;
+        assert!(node.z.abs() < 1e-6 && (node.y.atan2(node.x) - 45f64.to_radians()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn walker_fields_are_checked() {
+        let mut s = Scenario::builtin("single-orbit").unwrap();
+        s.constellation.inclination_deg = 53.0;
+        let e = s.validate().unwrap_err().to_string();
+        assert!(e.contains("constellation.inclination_deg"), "{e}");
+        s.constellation.pattern = Pattern::WalkerDelta;
+        s.constellation.walker_phasing = 1;
+        let e = s.validate().unwrap_err().to_string();
+        assert!(e.contains("constellation.walker_phasing"), "{e}");
+    }
 
     #[test]
     fn period_at_500_km_is_94_47_min() {

@@ -127,10 +127,35 @@ impl Earth {
     }
 }
 
-/// A Walker-star-like constellation of polar circular orbits (model.md section 2).
+/// How the orbital planes are laid out (model.md section 2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Pattern {
+    /// The paper's polar orbits: planes `pi / N_orb` apart, satellites placed by polar angle
+    /// (with `polar_offset_deg` between neighbouring planes).
+    #[default]
+    Polar,
+    /// Walker delta `i: t/p/f` (Walker 1984): `p = orbits` planes over 360 degrees of right
+    /// ascension, `t = orbits * sats_per_orbit` satellites, each plane's satellites `f 360 / t`
+    /// degrees of argument of latitude ahead of the plane before.
+    WalkerDelta,
+    /// Walker star: the same over 180 degrees of right ascension.
+    WalkerStar,
+}
+
+/// The constellation of circular orbits: the paper's polar set, or a Walker delta or star
+/// (model.md section 2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ConstellationParams {
+    /// The layout of the planes. Default `polar` (the paper's); `walker-delta` or
+    /// `walker-star` with `inclination_deg` and `walker_phasing`.
+    pub pattern: Pattern,
+    /// Inclination of every plane, degrees, for the Walker patterns. Default 90. Allowed
+    /// 0 to 180 (above 90: retrograde). The polar pattern is 90 by definition.
+    pub inclination_deg: f64,
+    /// Walker's phasing factor f, for the Walker patterns: 0 to `orbits - 1`. Default 0.
+    pub walker_phasing: usize,
     /// Number of orbital planes N_orb. Default 1. Allowed 1 to 64.
     pub orbits: usize,
     /// Satellites per orbit N. Default 10. Allowed 1 to 1000.
@@ -138,7 +163,8 @@ pub struct ConstellationParams {
     /// Altitude h above the sphere, m. Default 500 km. Allowed 100 km to 100 000 km.
     pub altitude_m: f64,
     /// Angle between neighbouring orbital planes, degrees. Default (absent): 180 / N_orb, so that
-    /// th_m = m pi / N_orb. Allowed 0 to 180.
+    /// th_m = m pi / N_orb (polar and walker-star), or 360 / N_orb (walker-delta). Allowed 0
+    /// to 180.
     pub plane_spacing_deg: Option<f64>,
     /// Polar-angle offset between neighbouring orbits, degrees. Default 0.25. Allowed -180 to 180.
     pub polar_offset_deg: f64,
@@ -157,6 +183,9 @@ pub struct ConstellationParams {
 impl Default for ConstellationParams {
     fn default() -> Self {
         ConstellationParams {
+            pattern: Pattern::Polar,
+            inclination_deg: 90.0,
+            walker_phasing: 0,
             orbits: 1,
             sats_per_orbit: 10,
             altitude_m: 500_000.0,
@@ -443,6 +472,37 @@ impl Scenario {
             1000.0,
         )?;
         check("constellation.altitude_m", c.altitude_m, 1e5, 1e8)?;
+        check(
+            "constellation.inclination_deg",
+            c.inclination_deg,
+            0.0,
+            180.0,
+        )?;
+        if c.pattern == Pattern::Polar && c.inclination_deg != 90.0 {
+            return Err(ScenarioError::Invalid {
+                field: "constellation.inclination_deg".into(),
+                value: c.inclination_deg.to_string(),
+                expected:
+                    "90 for the polar pattern (pattern = \"walker-delta\" or \"walker-star\" for \
+                           other inclinations)"
+                        .into(),
+            });
+        }
+        if c.pattern != Pattern::Polar {
+            check(
+                "constellation.walker_phasing",
+                c.walker_phasing as f64,
+                0.0,
+                (c.orbits - 1) as f64,
+            )?;
+        } else if c.walker_phasing != 0 {
+            return Err(ScenarioError::Invalid {
+                field: "constellation.walker_phasing".into(),
+                value: c.walker_phasing.to_string(),
+                expected: "0 for the polar pattern (its planes are phased by polar_offset_deg)"
+                    .into(),
+            });
+        }
         if let Some(p) = c.plane_spacing_deg {
             check("constellation.plane_spacing_deg", p, 0.0, 180.0)?;
         }
@@ -638,6 +698,19 @@ mod tests {
         s.time.epoch_utc = "noon".into();
         let e = s.validate().unwrap_err();
         assert!(e.to_string().contains("time.epoch_utc"), "{e}");
+    }
+
+    #[test]
+    fn a_walker_delta_reads_from_toml() {
+        let s = Scenario::from_toml_str(
+            "[constellation]\npattern = \"walker-delta\"\norbits = 6\nsats_per_orbit = 11\n\
+             inclination_deg = 53.0\nwalker_phasing = 2\naltitude_m = 550e3\n",
+        )
+        .unwrap();
+        assert_eq!(s.constellation.pattern, Pattern::WalkerDelta);
+        assert_eq!(s.constellation.walker_phasing, 2);
+        let e = Scenario::from_toml_str("[constellation]\npattern = \"walker\"\n").unwrap_err();
+        assert!(e.to_string().contains("walker-delta"), "{e}");
     }
 
     #[test]

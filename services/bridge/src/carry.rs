@@ -323,6 +323,11 @@ impl ExportStream {
             self.subscriber = Some(batch_subscriber(&self.raw, &PubSubQos::BATCH)?);
         }
         let subscriber = self.subscriber.as_ref().expect("just set");
+        // Whether the producer is gone, read before the drain: every batch it published
+        // before it went is then in the buffer and forwarded below, before the end marker.
+        // (Read after the drain, a last batch published in between was neither forwarded nor
+        // counted: the fresh-clone CI once saw 2 of 1 401 go that way.)
+        let gone = self.had_publisher && self.raw.dynamic_config().number_of_publishers() == 0;
         while let Some(sample) = subscriber.receive().map_err(iox("receive a batch"))? {
             let header = *sample.user_header();
             // The source's publication on this host's realtime clock, from the batch's age.
@@ -355,7 +360,6 @@ impl ExportStream {
             )?;
             self.last = Some(header);
         }
-        let gone = self.had_publisher && self.raw.dynamic_config().number_of_publishers() == 0;
         if gone && !self.ended {
             if let Some(header) = self.last {
                 send_compact(

@@ -2,11 +2,12 @@
 //! figures of merit for 78 pairs in 4 modes at tau = 10 min. And the cost of real orbits
 //! (issue 12): an hour of the master clock's 50 satellites at 1 s steps, circular (the
 //! paper's `Constellation::state`) against SGP4 of element sets of the same orbits, in TEME
-//! and in ITRF (with the frame rotation).
+//! (direct, and tabulated at 60 s with Hermite interpolation between) and in ITRF (with the
+//! frame rotation).
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use skyclock_benches::{all_pairs, master_clock_full_day};
-use skyclock_sky::orbit::{Eop, Epoch, Sgp4Mode, Sgp4Sat};
+use skyclock_sky::orbit::{Eop, Epoch, Sgp4Mode, Sgp4Sat, TemeTable};
 use skyclock_sky::{Constellation, DayAnalysis, Holdover, Mode, Scenario, Station, WindowKind};
 use std::hint::black_box;
 
@@ -92,6 +93,19 @@ fn real_orbits(c: &mut Criterion) {
             for s in &sats {
                 for i in 0..STEPS {
                     acc += s.teme_at_minutes(i as f64 / 60.0).expect("propagates").0[0];
+                }
+            }
+            black_box(acc)
+        })
+    });
+    // SGP4 at nodes 60 s apart (building the tables is timed too), Hermite between them.
+    g.bench_function("sgp4_table_60s_teme_50_sats_3600_steps", |b| {
+        b.iter(|| {
+            let mut acc = 0.0;
+            for s in &sats {
+                let t = TemeTable::new(s, epoch, STEPS as f64, 60.0).expect("tabulates");
+                for i in 0..STEPS {
+                    acc += t.state(i as f64).expect("in the table").0[0];
                 }
             }
             black_box(acc)

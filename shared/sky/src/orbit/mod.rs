@@ -20,6 +20,7 @@ mod eop;
 mod frames;
 mod passes;
 mod sgp4_sat;
+mod table;
 mod time;
 mod tle;
 
@@ -32,5 +33,6 @@ pub use passes::{find_passes, Pass, PassSearch};
 /// An element set (TLE or OMM), as the `sgp4` crate parses it.
 pub use sgp4::Elements;
 pub use sgp4_sat::{Sgp4Mode, Sgp4Sat};
+pub use table::TemeTable;
 pub use time::{format_utc, parse_utc, Epoch};
 pub use tle::{parse_elements, OrbitError};

@@ -22,8 +22,8 @@ use crate::common::Format;
     no polar motion: station positions are off by up to about 420 m, event times by up to \
     about 0.1 s.")]
 pub struct Args {
-    /// The element sets: TLEs (two lines, or three with a name line) or OMM JSON
-    /// (Celestrak's FORMAT=json).
+    /// The element sets: TLEs (two lines, or three with a name line), or OMM (CCSDS 502.0)
+    /// in JSON or XML (Celestrak's FORMAT=json or FORMAT=xml).
     #[arg(long, value_name = "FILE")]
     pub tle: PathBuf,
     /// Only these satellites: a name (as in the file, case ignored) or a NORAD number. Give

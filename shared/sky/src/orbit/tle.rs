@@ -139,11 +139,106 @@ fn check_line(text: &str, number: u8, at: usize) -> Result<(), OrbitError> {
     Ok(())
 }
 
+/// The OMM messages of a CCSDS 502.0 XML document (an `<ndm>` of `<omm>`s, or one `<omm>`,
+/// as Celestrak's `FORMAT=xml` and Space-Track write them): each `<omm>`'s leaf elements
+/// (`OBJECT_NAME`, `EPOCH`, `MEAN_MOTION`, ... wherever they sit in its header, metadata and
+/// data) become the fields of one OMM, read as OMM JSON is.
+fn parse_omm_xml(text: &str) -> Result<Vec<sgp4::Elements>, OrbitError> {
+    use quick_xml::events::Event;
+    use serde_json::{Map, Value};
+    // Text and entities of the current leaf, appended to its field.
+    fn append(fields: &mut Option<Map<String, Value>>, tag: &str, piece: &str) {
+        if let Some(f) = fields.as_mut() {
+            match f
+                .entry(tag.to_string())
+                .or_insert_with(|| Value::String(String::new()))
+            {
+                Value::String(s) => s.push_str(piece),
+                other => *other = Value::String(piece.to_string()),
+            }
+        }
+    }
+    let line_of = |pos: u64| {
+        text[..(pos as usize).min(text.len())]
+            .lines()
+            .count()
+            .max(1)
+    };
+    let mut reader = quick_xml::Reader::from_str(text);
+    reader.config_mut().trim_text(true);
+    let mut out = Vec::new();
+    let mut fields: Option<serde_json::Map<String, serde_json::Value>> = None;
+    let mut tag = String::new();
+    let bad = |pos: u64, what: String| OrbitError::Omm {
+        message: format!("XML line {}: {what}", line_of(pos)),
+    };
+    loop {
+        let pos = reader.buffer_position();
+        match reader.read_event() {
+            Err(e) => {
+                let detail = std::error::Error::source(&e)
+                    .map(|c| format!(": {c}"))
+                    .unwrap_or_default();
+                return Err(bad(reader.error_position(), format!("{e}{detail}")));
+            }
+            Ok(Event::Eof) => break,
+            Ok(Event::Start(e)) => {
+                tag = e.local_name().as_ref().to_string();
+                if tag == "omm" {
+                    fields = Some(serde_json::Map::new());
+                }
+            }
+            Ok(Event::Text(t)) => append(&mut fields, &tag, &t.into_inner()),
+            // The five predefined entities and character references, in a name (`&amp;`).
+            Ok(Event::GeneralRef(r)) => {
+                let ch = match r.as_ref() {
+                    "amp" => Some('&'),
+                    "lt" => Some('<'),
+                    "gt" => Some('>'),
+                    "quot" => Some('"'),
+                    "apos" => Some('\''),
+                    _ => r.resolve_char_ref().map_err(|e| bad(pos, e.to_string()))?,
+                };
+                let Some(ch) = ch else {
+                    return Err(bad(pos, format!("unknown entity &{};", r.as_ref())));
+                };
+                append(&mut fields, &tag, ch.encode_utf8(&mut [0; 4]));
+            }
+            Ok(Event::End(e)) => {
+                if e.local_name().as_ref() == "omm" {
+                    let mut f = fields.take().unwrap_or_default();
+                    for v in f.values_mut() {
+                        if let serde_json::Value::String(t) = v {
+                            *t = t.trim().to_string();
+                        }
+                    }
+                    let name = f
+                        .get("OBJECT_NAME")
+                        .and_then(|v| v.as_str())
+                        .unwrap_or("?")
+                        .to_string();
+                    let e: sgp4::Elements = serde_json::from_value(serde_json::Value::Object(f))
+                        .map_err(|e| bad(pos, format!("the OMM of {name:?}: {e}")))?;
+                    out.push(e);
+                }
+            }
+            Ok(_) => {}
+        }
+    }
+    if out.is_empty() {
+        return Err(OrbitError::Empty);
+    }
+    Ok(out)
+}
+
 /// Parses every element set in `text`: TLEs (two lines each, or three with a name line
-/// before, as Celestrak and Space-Track write them; blank lines ignored), or OMM JSON (one
-/// object, or a list of them, as Celestrak's `FORMAT=json`).
+/// before, as Celestrak and Space-Track write them; blank lines ignored), OMM JSON (one
+/// object, or a list of them, as Celestrak's `FORMAT=json`), or OMM XML (CCSDS 502.0).
 pub fn parse_elements(text: &str) -> Result<Vec<sgp4::Elements>, OrbitError> {
     let trimmed = text.trim_start();
+    if trimmed.starts_with('<') {
+        return parse_omm_xml(text);
+    }
     if trimmed.starts_with('{') || trimmed.starts_with('[') {
         let parsed: Result<Vec<sgp4::Elements>, _> = if trimmed.starts_with('[') {
             serde_json::from_str(text)
@@ -278,5 +373,34 @@ mod tests {
         assert!((e.drag_term - tle.drag_term).abs() < 1e-15);
         let bad = parse_elements(r#"[{"OBJECT_NAME": 3}]"#).unwrap_err();
         assert!(matches!(bad, OrbitError::Omm { .. }), "{bad}");
+        // The same OMM in CCSDS 502.0 XML, as Celestrak's FORMAT=xml lays it out.
+        let xml = r#"<?xml version="1.0" encoding="UTF-8"?>
+<ndm xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance">
+<omm id="CCSDS_OMM_VERS" version="2.0">
+<header><CREATION_DATE/><ORIGINATOR/></header>
+<body><segment>
+<metadata><OBJECT_NAME>VANGUARD 1</OBJECT_NAME><OBJECT_ID>1958-002B</OBJECT_ID>
+<CENTER_NAME>EARTH</CENTER_NAME><REF_FRAME>TEME</REF_FRAME><TIME_SYSTEM>UTC</TIME_SYSTEM>
+<MEAN_ELEMENT_THEORY>SGP4</MEAN_ELEMENT_THEORY></metadata>
+<data><meanElements><EPOCH>2000-06-27T18:50:19.733568</EPOCH><MEAN_MOTION>10.82419157</MEAN_MOTION>
+<ECCENTRICITY>.1859667</ECCENTRICITY><INCLINATION>34.2682</INCLINATION><RA_OF_ASC_NODE>348.7242</RA_OF_ASC_NODE>
+<ARG_OF_PERICENTER>331.7664</ARG_OF_PERICENTER><MEAN_ANOMALY>19.3264</MEAN_ANOMALY></meanElements>
+<tleParameters><EPHEMERIS_TYPE>0</EPHEMERIS_TYPE><CLASSIFICATION_TYPE>U</CLASSIFICATION_TYPE>
+<NORAD_CAT_ID>5</NORAD_CAT_ID><ELEMENT_SET_NO>475</ELEMENT_SET_NO><REV_AT_EPOCH>41366</REV_AT_EPOCH>
+<BSTAR>.28098E-4</BSTAR><MEAN_MOTION_DOT>2.3E-7</MEAN_MOTION_DOT><MEAN_MOTION_DDOT>0</MEAN_MOTION_DDOT>
+</tleParameters></data></segment></body></omm>
+</ndm>"#;
+        let x = &parse_elements(xml).unwrap()[0];
+        assert_eq!(x, e, "XML and JSON give one element set");
+        let broken = xml.replace("</INCLINATION>", "</INCLINATIONX>");
+        let err = parse_elements(&broken).unwrap_err().to_string();
+        assert!(err.starts_with("OMM: XML line 10: ill-formed XML"), "{err}");
+        assert!(err.contains("INCLINATIONX"), "{err}");
+        let missing = xml.replace("<MEAN_MOTION>10.82419157</MEAN_MOTION>", "");
+        let err = parse_elements(&missing).unwrap_err().to_string();
+        assert!(
+            err.contains("VANGUARD 1") && err.contains("MEAN_MOTION"),
+            "{err}"
+        );
     }
 }

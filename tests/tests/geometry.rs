@@ -123,10 +123,21 @@ fn the_geometry_service_answers_link_state_queries() {
         "query", "--run-id", &run.id, "--link", "nope", "--at-s", &at_s,
     ]);
     assert!(!ok, "an unknown link is an error: {out}");
+    // The same instant as UTC, through the scenario's epoch (J2000 by default), whole
+    // milliseconds as the states' grid is.
+    use skyclock_sky::orbit::{format_utc, parse_utc};
+    let epoch = parse_utc(skyclock_sky::scenario::DEFAULT_EPOCH_UTC).unwrap();
+    let utc = format_utc(epoch + hifitime::Duration::from_seconds(s1.sim_time_ps as f64 * 1e-12));
+    let (by_utc, ok) = run.ctl(&[
+        "query", "--run-id", &run.id, "--link", link, "--at", &utc, "--format", "json",
+    ]);
+    assert!(ok, "{by_utc}");
+    let w: serde_json::Value = serde_json::from_str(&by_utc).unwrap();
+    assert_eq!(w, v, "--at {utc} against --at-s {at_s}");
 
     // The subscriber leaves, and so does the service.
     drop(states_sub);
     run.wait_ok(g);
     let log = std::fs::read_to_string(run.dir.join("geometry.log")).unwrap();
-    assert!(log.contains("7 queries answered"), "{log}");
+    assert!(log.contains("8 queries answered"), "{log}");
 }

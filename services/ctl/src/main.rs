@@ -61,8 +61,16 @@ struct QueryArgs {
     #[arg(long)]
     link: String,
     /// The sim time, s after the scenario epoch (true time, not a node's clock).
-    #[arg(long)]
-    at_s: f64,
+    #[arg(long, required_unless_present = "at", conflicts_with = "at")]
+    at_s: Option<f64>,
+    /// The same instant as UTC (2026-12-25T12:00:00Z), instead of --at-s: seconds after
+    /// `time.epoch_utc` of --scenario (elapsed, leap seconds counted).
+    #[arg(long, value_name = "UTC")]
+    at: Option<String>,
+    /// The scenario whose `time.epoch_utc` converts --at: the geometry service's (built-in
+    /// name or TOML file). Only --at reads it.
+    #[arg(long, default_value = "realistic")]
+    scenario: String,
     /// How long to wait for the reply, ms.
     #[arg(long, default_value_t = 2000)]
     timeout_ms: u64,
@@ -183,7 +191,15 @@ fn query(a: &QueryArgs) -> Result<()> {
     };
     use skyclock_wire::qos::{EventQos, RequestResponseQos};
     use skyclock_wire::{LinkStateQuery, QueryStatus};
-    let sim_time_ps = skyclock_wire::simtime::sim_time_ps(a.at_s).context("--at-s")?;
+    let at_s = match (&a.at, a.at_s) {
+        (Some(utc), _) => skyclock_world::load_scenario(&a.scenario)?
+            .time
+            .seconds_at_utc(utc)
+            .context("--at")?,
+        (None, Some(s)) => s,
+        (None, None) => bail!("give --at-s or --at"),
+    };
+    let sim_time_ps = skyclock_wire::simtime::sim_time_ps(at_s).context("--at-s")?;
     if a.format != "text" && a.format != "json" {
         bail!("--format {:?}: expected text or json", a.format);
     }
@@ -236,7 +252,7 @@ fn query(a: &QueryArgs) -> Result<()> {
     if status != QueryStatus::Ok {
         bail!(
             "the geometry service of run {run} answered {status} for link {link} at {} s",
-            a.at_s
+            at_s
         );
     }
     let m = reply.state;
